@@ -290,7 +290,7 @@ class DynamixelBus:
                  moving_speed: int = 200, torque_limit: int = 800, compliance_margin: int = 1,
                  compliance_slope: int = 32, punch: int = 32, temperature_limit_c: float | None = None,
                  reconnect_min_s: float = 0.2, reconnect_max_s: float = 5.0,
-                 sysfs_root: str | Path = "/sys/bus/usb-serial/devices",
+                 read_resync_s: float = 0.02, sysfs_root: str | Path = "/sys/bus/usb-serial/devices",
                  clock: Callable[[], float] = time.monotonic) -> None:
         if len(set(ids)) != len(ids):
             raise ValueError(f"servo ids repeat: {list(ids)}")
@@ -307,6 +307,9 @@ class DynamixelBus:
         self.temperature_limit_c = temperature_limit_c
         self.reconnect_min_s = reconnect_min_s
         self.reconnect_max_s = reconnect_max_s
+        # After a servo read fails every attempt: pause this long, then try it once more
+        # before raising (0: raise at once, as before).
+        self.read_resync_s = read_resync_s
         self.sysfs_root = sysfs_root
         self.clock = clock
         self.servos = {i: ServoHealth(i, n) for i, n in zip(self.ids, self.names)}
@@ -322,6 +325,8 @@ class DynamixelBus:
         self.reconnects = 0
         self.reconnect_attempts = 0
         self.sync_writes = 0
+        self.partial_polls = 0  # live polls cut short by their deadline
+        self.read_recoveries = 0  # servo reads that failed every attempt, then succeeded on a resync
         self.last_positions: np.ndarray | None = None  # for non-blocking live views
 
     # -- running SDK calls on the worker ---------------------------------------------------
@@ -362,13 +367,13 @@ class DynamixelBus:
                 s.errors[name] += 1
 
     def _exchange(self, dxl_id: int, what: str, fn: Callable[[], tuple[Any, int, int]],
-                  valid: Callable[[Any], bool] = lambda _: True) -> Any:
+                  valid: Callable[[Any], bool] = lambda _: True, attempts: int | None = None) -> Any:
         """Retry an exchange up to ``retries`` extra times; returns fn's first element.
 
         A late reply to an earlier attempt can be taken for this one's answer (it has the
         right id), so the data is also checked with ``valid`` and a mismatch is retried.
         """
-        attempts = self.retries + 1
+        attempts = self.retries + 1 if attempts is None else attempts
         last = ""
         for _ in range(attempts):
             try:
@@ -392,7 +397,28 @@ class DynamixelBus:
     def _read(self, dxl_id: int, address: int, length: int, what: str) -> list[int]:
         def once() -> tuple[list[int], int, int]:
             return self._sdk(self.ph.readTxRx, self.port, dxl_id, address, length)
-        data: list[int] = self._exchange(dxl_id, what, once, lambda d: len(d) == length)
+
+        def valid(d: Any) -> bool:
+            return len(d) == length
+        try:
+            data: list[int] = self._exchange(dxl_id, what, once, valid)
+            return data
+        except CommunicationError as exc:
+            if not self.read_resync_s:
+                raise
+            first = exc
+        # Every attempt failed. A burst of noise or a servo busy for a moment looks the same
+        # as a lost bus from here, but costs one read, not a fault and a reconnect: let the
+        # line go quiet (late bytes land and are flushed before the next packet), try again.
+        time.sleep(self.read_resync_s)
+        try:
+            data = self._exchange(dxl_id, what, once, valid, attempts=1)
+        except CommunicationError:
+            raise CommunicationError(f"{first}; and once more after a {self.read_resync_s * 1e3:.0f} ms "
+                                     "pause") from None
+        self.read_recoveries += 1
+        log.info("servo %d (%s): %s recovered after a pause (%s)", dxl_id, self.servos[dxl_id].name,
+                 what, first)
         return data
 
     def _write(self, dxl_id: int, register: str, value: int) -> None:
@@ -618,10 +644,17 @@ class DynamixelBus:
         return self.connected
 
     # -- reading --------------------------------------------------------------------------
-    def _read_positions_sync(self) -> np.ndarray:
+    def _read_positions_sync(self, deadline: float | None = None) -> np.ndarray:
+        """Every servo's present position; with a ``deadline`` (bus clock), servos not started
+        by then keep their last known position (for live polls that must end in time)."""
         reg = AX12A["present_position"]
-        pos = np.array([_le(self._read(i, reg.address, reg.size, "read present_position"), 0, 2)
-                        for i in self.ids], dtype=int)
+        pos = (np.zeros(len(self.ids), dtype=int) if self.last_positions is None
+               else self.last_positions.copy())
+        for k, i in enumerate(self.ids):
+            if deadline is not None and self.clock() >= deadline and self.last_positions is not None:
+                self.partial_polls += 1
+                break
+            pos[k] = _le(self._read(i, reg.address, reg.size, "read present_position"), 0, 2)
         self.last_positions = pos
         return pos
 
@@ -642,9 +675,13 @@ class DynamixelBus:
         self.last_positions = pos
         return BusState(pos, spd, load, volt, temp, self.error_bytes(), self.clock())
 
-    async def read_positions(self) -> np.ndarray:
-        """Present position of every servo, ticks, in configured order."""
-        return await self._run(self._read_positions_sync)
+    async def read_positions(self, deadline: float | None = None) -> np.ndarray:
+        """Present position of every servo, ticks, in configured order.
+
+        ``deadline`` (on this bus's clock) makes it a live poll: no servo is started after it
+        (once every position is known), so a poll ends at most one exchange past it.
+        """
+        return await self._run(lambda: self._read_positions_sync(deadline))
 
     async def read_state(self) -> BusState:
         """Present position, speed, load, voltage and temperature of every servo."""
@@ -729,5 +766,7 @@ class DynamixelBus:
             "reconnect_attempts": self.reconnect_attempts,
             "latency_timer_ms": self.latency_timer_ms,
             "sync_writes": self.sync_writes,
+            "partial_polls": self.partial_polls,
+            "read_recoveries": self.read_recoveries,
             "servos": [s.as_dict() for s in self.servos.values()],
         }

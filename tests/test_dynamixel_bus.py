@@ -179,11 +179,12 @@ def test_retries_are_bounded_and_counted(emu: AX12Emulator) -> None:
         with pytest.raises(CommunicationError, match=r"servo 4 .*3 attempts: timeout"):
             await bus.read_positions()
         assert time.monotonic() - t < 1.0
-        emu.wait_until(lambda: sum(1 for inst, i in emu.instructions if inst == READ and i == 4) >= 3)
+        emu.wait_until(lambda: sum(1 for inst, i in emu.instructions if inst == READ and i == 4) >= 4)
         with emu.lock:
             reads_to_4 = sum(1 for inst, i in emu.instructions if inst == READ and i == 4)
-        assert reads_to_4 == 3
-        assert bus.health()["servos"][3]["comm_errors"] == {"timeout": 3}
+        assert reads_to_4 == 4  # 3 attempts, then one more after the resync pause
+        assert bus.health()["servos"][3]["comm_errors"] == {"timeout": 4}
+        assert bus.read_recoveries == 0
         with emu.lock:
             emu._drop.clear()
         # A corrupted reply is retried and the reading still arrives.
@@ -191,6 +192,34 @@ def test_retries_are_bounded_and_counted(emu: AX12Emulator) -> None:
         pos = await bus.read_positions()
         assert pos.shape == (len(IDS),)
         assert bus.health()["servos"][4]["comm_errors"] == {"corrupt": 1}
+        await bus.close()
+    run(go())
+
+
+@pytest.mark.parametrize("fault", ["corrupt", "drop"])
+def test_three_bad_replies_in_a_row_cost_one_read_not_a_fault(emu: AX12Emulator, fault: str) -> None:
+    # Issue 10: one servo's reply corrupted three times in a row used to exhaust the 3
+    # attempts and raise, which the daemon turns into a fault, torque off and a reconnect.
+    async def go() -> None:
+        bus = make_bus(emu, retries=2)
+        await bus.connect()
+        clean = []
+        for _ in range(3):
+            t = time.monotonic()
+            await bus.read_state()
+            clean.append(time.monotonic() - t)
+        (emu.corrupt_replies if fault == "corrupt" else emu.drop_replies)(3, n=3)
+        t = time.monotonic()
+        st = await bus.read_state()
+        took = time.monotonic() - t
+        assert st.positions.shape == (len(IDS),) and bus.connected and not bus.lost
+        assert bus.read_recoveries == 1
+        kind = "corrupt" if fault == "corrupt" else "timeout"
+        assert bus.health()["servos"][2]["comm_errors"] == {kind: 3}
+        assert bus.health()["read_recoveries"] == 1
+        # The cost is three failed exchanges and the pause, well under a second.
+        assert took < 1.5, (took, clean)
+        print(f"{fault} x3: read_state {took * 1e3:.0f} ms (clean {min(clean) * 1e3:.0f} ms)")
         await bus.close()
     run(go())
 
@@ -264,14 +293,14 @@ def test_latency_timer_check_warns_with_udev_rule(tmp_path, caplog) -> None:  # 
 
 def test_late_replies_are_not_taken_for_later_answers(emu: AX12Emulator) -> None:
     async def go() -> None:
-        bus = make_bus(emu, ids=[2])  # reply timeout 100 ms, 3 attempts
+        bus = make_bus(emu, ids=[2])  # reply timeout 100 ms, 3 attempts + 1 after a 20 ms pause
         await bus.connect()
-        emu.delay_replies(2, 0.35)  # every answer comes after we gave up on it
+        emu.delay_replies(2, 0.45)  # every answer comes after we gave up on it
         with pytest.raises(CommunicationError, match="servo 2"):
             await bus.read_positions()
         emu.delay_replies(2, 0.0)
         emu.set_temperature(2, 44)
-        # The three late 2-byte position replies arrive while we wait for the 8-byte state
+        # The four late 2-byte position replies arrive while we wait for the 8-byte state
         # reply; they have the right id, so only their length gives them away.
         st = await bus.read_state()
         assert st.temperatures.tolist() == [44] and np.allclose(st.voltages, 12.0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
-from tests.emulators.pty import PtyDevice
+from hardware.emulators.pty import PtyDevice
 
 READY_LINE = b"READY curiosom-accel 1 k=4 emulated\n"
 

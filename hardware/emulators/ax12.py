@@ -9,16 +9,17 @@ Behaviour: PING, READ, WRITE and SYNC_WRITE; REG_WRITE/ACTION/RESET answer with 
 instruction error bit. Present position moves toward the goal at the moving speed while torque
 is on; writes outside the angle limits set the angle-limit bit; temperatures above the
 temperature limit set the overheating bit and, with the alarm-shutdown mask, turn torque off.
-Fault injection: drop, delay or corrupt replies, force error bits or temperatures, remove
-servos, change model numbers, move limbs "by hand".
+Fault injection: drop, delay or corrupt replies (the next n, or a random fraction of all),
+force error bits or temperatures, remove servos, change model numbers, move limbs "by hand".
 """
 from __future__ import annotations
 
 import logging
+import random
 import time
 from dataclasses import dataclass, field
 
-from tests.emulators.pty import PtyDevice
+from hardware.emulators.pty import PtyDevice
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +122,11 @@ class AX12Emulator(PtyDevice):
         self._last_t = time.monotonic()
         self.bad_packets = 0
         self._pending_inst = 0
+        self._drop_rate = 0.0
+        self._delay_all = 0.0
+        self._rng = random.Random(0)
+        self.replies_sent = 0
+        self.replies_dropped = 0
 
     # -- fault injection --------------------------------------------------------------------
     def drop_replies(self, dxl_id: int | None = None, n: int = 1) -> None:
@@ -137,6 +143,15 @@ class AX12Emulator(PtyDevice):
         """Answer ``dxl_id`` late (0 to stop)."""
         with self.lock:
             self._delay[dxl_id] = seconds
+
+    def set_noise(self, drop_rate: float = 0.0, delay_s: float = 0.0, seed: int = 0) -> None:
+        """A noisy bus: drop each status packet with probability ``drop_rate`` (seeded) and
+        answer every servo ``delay_s`` late; (0, 0) turns it off."""
+        if not 0.0 <= drop_rate <= 1.0 or delay_s < 0:
+            raise ValueError(f"drop_rate must be in [0, 1] and delay_s >= 0, got {drop_rate}, {delay_s}")
+        with self.lock:
+            self._drop_rate, self._delay_all = float(drop_rate), float(delay_s)
+            self._rng = random.Random(seed)
 
     def set_error(self, dxl_id: int, bits: int) -> None:
         """Force status error bits (e.g. ERR_OVERLOAD) on every reply of ``dxl_id``."""
@@ -247,7 +262,11 @@ class AX12Emulator(PtyDevice):
             for key in (s.id, None):
                 if self._drop.get(key, 0) > 0:
                     self._drop[key] -= 1
+                    self.replies_dropped += 1
                     return
+            if self._drop_rate and self._rng.random() < self._drop_rate:
+                self.replies_dropped += 1
+                return
             body = bytes([s.id, len(params) + 2, error]) + params
             csum = checksum(body)
             for key in (s.id, None):
@@ -255,7 +274,8 @@ class AX12Emulator(PtyDevice):
                     self._corrupt[key] -= 1
                     csum ^= 0x5A
                     break
-            delay = self._delay.get(s.id, 0.0) + s.table[5] * 2e-6
+            delay = self._delay.get(s.id, 0.0) + self._delay_all + s.table[5] * 2e-6
+            self.replies_sent += 1
         if delay:
             time.sleep(delay)
         self.write(b"\xff\xff" + body + bytes([csum]))
