@@ -1,4 +1,5 @@
-"""Benchmarks: ``curiosom bench brain`` (one learning step) and ``curiosom bench sim`` (the loop).
+"""Benchmarks: ``curiosom bench brain`` (one learning step), ``curiosom bench sim`` (the loop) and
+``curiosom bench hardware`` (the real-robot backend's iteration period on emulated buses).
 
 Speed targets live here, not in timed unit tests. Results go in the README.
 """
@@ -85,7 +86,8 @@ def _brain_cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: brain (one learning step) or sim (the whole loop)")
+    p = sub.add_parser("bench", help="benchmarks: brain (one learning step), sim (the whole loop) or "
+                                     "hardware (the real robot's iteration period)")
     bsub = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     b = bsub.add_parser("brain", help="cost of one full step with 18 direct dimensions")
     b.add_argument("--json", action="store_true")
@@ -98,3 +100,6 @@ def register(sub: argparse._SubParsersAction) -> None:
             raise
     else:
         bench_sim.register(bsub)
+    import lab.bench_hardware as bench_hardware
+
+    bench_hardware.register(bsub)

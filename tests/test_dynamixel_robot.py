@@ -15,7 +15,7 @@ from hardware.preprocess import stretch_g3, ticks_to_x, x_to_ticks
 from hardware.real_robot import DynamixelRobot
 from hardware.thermal import RestRequired
 from tests.emulators import EmulatedRig, emulated_robot
-from tests.emulators.ax12 import ERR_OVERLOAD
+from tests.emulators.ax12 import ERR_OVERLOAD, READ
 from tests.robot_contract import check_robot_contract
 
 
@@ -189,3 +189,81 @@ def test_bus_unplug_is_reported_and_recovered(rig: EmulatedRig) -> None:
         finally:
             await robot.close()
     asyncio.run(go())
+
+
+def reads_of(rig: EmulatedRig) -> int:
+    with rig.servos.lock:
+        return sum(1 for inst, _ in rig.servos.instructions if inst == READ)
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_observation_is_read_at_the_end_of_the_rest(rig: EmulatedRig, overlap: bool) -> None:
+    # Issue 10: the 18 state reads of observe() came after t_rest. With overlap they run in
+    # the last part of the rest window, so observe() itself sends nothing on the bus.
+    async def go() -> None:
+        robot = DynamixelRobot.from_config(rig.config_path, overlap=overlap)
+        await robot.connect()
+        try:
+            for _ in range(2):
+                sent = await robot.move(np.full(18, 0.3), 0.2)
+                await robot.hold()
+                await robot.rest(0.3)
+                rig.servos.clear_log()
+                obs = await robot.observe()
+                assert reads_of(rig) == (0 if overlap else 18)
+                assert np.allclose(obs.x, sent, atol=0.02)
+            # Anything between the rest and the observation makes it read afresh.
+            await robot.rest(0.1)
+            await robot.hold()
+            rig.servos.clear_log()
+            await robot.observe()
+            assert reads_of(rig) >= 18
+        finally:
+            await robot.close()
+    asyncio.run(go())
+
+
+def test_a_failed_read_at_the_end_of_the_rest_is_reported_by_observe(rig: EmulatedRig) -> None:
+    async def go() -> None:
+        robot = DynamixelRobot.from_config(rig.config_path)
+        await robot.connect()
+        try:
+            await robot.move(np.zeros(18), 0.1)
+            await robot.hold()
+            rig.servos.remove(5)
+            await robot.rest(0.2)  # the rest itself completes
+            with pytest.raises(CommunicationError, match="servo 5"):
+                await robot.observe()
+        finally:
+            await robot.close()
+    asyncio.run(go())
+
+
+def test_bus_work_overlaps_the_move_and_rest_windows(tmp_path: Path) -> None:
+    # Every reply 15 ms late: a hold and an observation cost 18 x 15 ms = 0.27 s each. With
+    # overlap the iteration lasts t_move + t_rest; without, both come on top (plus polls).
+    # Compared against each other, not against a fixed time, on the same emulated bus.
+    async def iteration(robot: DynamixelRobot) -> float:
+        t = time.monotonic()
+        await robot.move(np.zeros(18), 0.3)
+        await robot.hold()
+        await robot.rest(0.7)
+        await robot.observe()
+        return time.monotonic() - t
+
+    def period(overlap: bool) -> float:
+        with emulated_robot(tmp_path / str(overlap)) as rig:
+            async def go() -> float:
+                robot = DynamixelRobot.from_config(rig.config_path, overlap=overlap)
+                await robot.connect()
+                rig.servos.set_noise(delay_s=0.015)
+                try:
+                    await iteration(robot)  # the first one learns how long a read takes
+                    return await iteration(robot)
+                finally:
+                    rig.servos.set_noise()
+                    await robot.close()
+            return asyncio.run(go())
+    plain, overlapped = period(False), period(True)
+    print(f"iteration with 15 ms replies: {plain:.3f} s plain, {overlapped:.3f} s overlapped")
+    assert plain - overlapped > 0.3, (plain, overlapped)
