@@ -18,6 +18,7 @@ import asyncio
 import logging
 import re
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
@@ -36,6 +37,11 @@ except ImportError:  # pragma: no cover - the older, slower package has the same
 log = logging.getLogger(__name__)
 
 PROTOCOL_VERSION = 1
+# The filter's stack (eq 2.29, 100 values) is sized for about 100 values a second, the
+# Memsic 2125's own rate, which curiosom_accel.ino reaches by timing both axes on interrupts.
+EXPECTED_RATE_HZ = 100.0
+SLOW_RATE_HZ = 50.0  # below this for RATE_WINDOW values: warn (an old, pulseIn()-based sketch)
+RATE_WINDOW = 100
 MAX_LINE = 80  # longer than any valid line; a longer run without newline is garbage
 _SAMPLE = re.compile(rb"A (-?\d{1,5}) (-?\d{1,5})(?: (-?\d{1,5}))?\*([0-9A-F]{2})")
 _READY = re.compile(rb"READY curiosom-accel (\d+)(.*)")
@@ -157,6 +163,8 @@ class Accelerometer:
         self.open_failures = 0
         self.device_messages: list[str] = []
         self.last_error = ""
+        self._sample_times: deque[float] = deque(maxlen=RATE_WINDOW)
+        self._rate_warned = False
 
     def to_tilt(self, mg: tuple[int, ...] | np.ndarray) -> np.ndarray:
         """Sensor mg -> robot tilt in [-1, 1]: calibrate per sensor axis, then swap and sign."""
@@ -259,6 +267,7 @@ class Accelerometer:
                     # Values from before a reconnect are from another moment: start a new stack.
                     self.filter = TiltFilter(axes=self.cfg.axes, lam=self.cfg.lam, stack=self.cfg.stack)
                     self.sessions += 1
+                    self._sample_times.clear()
                     self._streaming = True
                     self._ready.set()
                     log.info("accelerometer on %s ready (%s)", self.cfg.port, ev.info or "no info")
@@ -268,10 +277,30 @@ class Accelerometer:
                         continue
                     self.filter.push_value(self.to_tilt(ev.values))
                     self._last_sample_t = self.clock()
+                    self._sample_times.append(self._last_sample_t)
+                    self._check_rate()
                     got = True
                 elif isinstance(ev, DeviceMessage):
                     log.warning("accelerometer board: %s", ev.text)
                     self.device_messages = (self.device_messages + [ev.text])[-10:]
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Values per second over the last ``RATE_WINDOW`` values of this session."""
+        t = self._sample_times
+        if len(t) < 2 or t[-1] <= t[0]:
+            return None
+        return (len(t) - 1) / (t[-1] - t[0])
+
+    def _check_rate(self) -> None:
+        if self._rate_warned or len(self._sample_times) < RATE_WINDOW:
+            return
+        rate = self.rate_hz
+        if rate is not None and rate < SLOW_RATE_HZ:
+            self._rate_warned = True
+            log.warning("accelerometer on %s sends %.0f values/s; the tilt filter (a stack of %d, "
+                        "eq 2.29) assumes about %.0f: flash the current curiosom_accel.ino",
+                        self.cfg.port, rate, self.cfg.stack, EXPECTED_RATE_HZ)
 
     # -- readings -----------------------------------------------------------------------------
     def _check_fresh(self) -> None:
@@ -298,7 +327,7 @@ class Accelerometer:
         age = None if self._last_sample_t is None else self.clock() - self._last_sample_t
         return {
             "port": self.cfg.port, "connected": self._streaming, "sessions": self.sessions,
-            "age_s": age, "samples": self.parser.samples, "bad_checksum": self.parser.bad_checksum,
+            "age_s": age, "rate_hz": self.rate_hz, "samples": self.parser.samples, "bad_checksum": self.parser.bad_checksum,
             "garbage": self.parser.garbage, "open_failures": self.open_failures,
             "last_error": self.last_error, "device_messages": list(self.device_messages),
         }

@@ -62,6 +62,7 @@ class TiltFilter:
         self._last_raw: np.ndarray | None = None
         self._stack: deque[np.ndarray] = deque(maxlen=stack)
         self.latest = np.zeros(axes)
+        self.last_read_n = 0  # values the last read() averaged (about 100 at 100 Hz and t_rest = 1 s)
 
     def push(self, candidates: np.ndarray) -> np.ndarray:
         """Feed k raw candidates of one sample period; returns the accepted, rescaled value."""
@@ -120,6 +121,7 @@ class TiltFilter:
 
     def read(self) -> np.ndarray:
         """Weighted mean of the stack (eq 2.29); the stack is then cleared but for the newest."""
+        self.last_read_n = len(self._stack)
         if not self._stack:
             return self.latest.copy()
         v = weighted_mean(np.array(self._stack), self.lam)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from collections.abc import Callable, Iterator
 
@@ -179,3 +180,44 @@ def test_silent_board_is_reopened(board: ArduinoAccelEmulator) -> None:
         acc.read()
         await acc.close()
     asyncio.run(go())
+
+
+# -- the rate the filter is sized for ---------------------------------------------------------
+
+def test_a_rest_of_one_second_fills_the_stack_at_the_sensor_rate() -> None:
+    # The sketch sends about 100 values/s (tests/test_accelerometer_sketch.py); the emulator
+    # does the same here. One read after a 1 s rest (t_rest of the thesis) then averages
+    # about the 100 values the stack of eq 2.29 holds.
+    with ArduinoAccelEmulator((0, -1000), rate_hz=100) as b:
+        async def go() -> None:
+            acc = Accelerometer(cfg(b.port, stale_after_s=1.0))
+            await acc.connect()
+            await asyncio.sleep(0.3)
+            acc.read()
+            await asyncio.sleep(1.0)
+            assert np.allclose(acc.read(), [0.0, -1.0])
+            assert 70 <= acc.filter.last_read_n <= 100, acc.filter.last_read_n
+            rate = acc.health()["rate_hz"]
+            assert rate is not None and 70 <= rate <= 130, rate
+            await acc.close()
+        asyncio.run(go())
+
+
+def test_a_slow_sketch_is_reported(caplog: pytest.LogCaptureFixture) -> None:
+    # The old pulseIn() sketch managed 10-15 values/s: a stack of 100 then spans 7-10 s. The
+    # reader's clock is read once per value; stepping it 80 ms a call plays 12.5 values/s.
+    with ArduinoAccelEmulator((0, -1000), rate_hz=400) as b:
+        async def go() -> None:
+            t = [0.0]
+
+            def clock() -> float:
+                t[0] += 0.08
+                return t[0]
+            acc = Accelerometer(cfg(b.port, stale_after_s=1e6), clock=clock)
+            with caplog.at_level(logging.WARNING, logger="hardware.accelerometer"):
+                await acc.connect()
+                assert await until(lambda: acc.parser.samples > 150)
+            assert acc.rate_hz == pytest.approx(12.5)
+            assert sum("values/s" in r.message for r in caplog.records) == 1
+            await acc.close()
+        asyncio.run(go())
