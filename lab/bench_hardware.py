@@ -80,6 +80,44 @@ def measure_condition(name: str, drop: float, delay_s: float, *, iterations: int
     }
 
 
+def measure_recovery(repeats: int = 5, servo: int = 9) -> dict[str, Any]:
+    """How long one observation takes when one servo's reply is corrupted (or lost) three
+    times in a row, against a clean one. Before the bus retried a failed read once after a
+    pause, this raised, and the daemon went through fault, torque off and a reconnect."""
+    from hardware.emulators import start_emulated_robot
+    from hardware.real_robot import DynamixelRobot
+
+    async def timed(robot: DynamixelRobot) -> float:
+        t = time.perf_counter()
+        await robot.observe()
+        return time.perf_counter() - t
+
+    async def run(rig: Any) -> dict[str, Any]:
+        robot = DynamixelRobot.from_config(rig.config_path)
+        await robot.connect()
+        out: dict[str, Any] = {}
+        try:
+            out["clean_ms"] = 1e3 * float(np.median([await timed(robot) for _ in range(repeats)]))
+            for fault, inject in (("corrupt", rig.servos.corrupt_replies), ("drop", rig.servos.drop_replies)):
+                times = []
+                for _ in range(repeats):
+                    inject(servo, n=3)
+                    times.append(await timed(robot))
+                out[f"{fault}_x3_ms"] = 1e3 * float(np.median(times))
+            out["read_recoveries"] = robot.bus.read_recoveries
+            out["faults"] = robot.bus.reconnects
+        finally:
+            await robot.close()
+        return out
+
+    with tempfile.TemporaryDirectory(prefix="curiosom-bench-hw-") as tmp:
+        rig = start_emulated_robot(tmp)
+        try:
+            return {"servo": servo, "repeats": repeats, **asyncio.run(run(rig))}
+        finally:
+            rig.stop()
+
+
 def _fmt(r: dict[str, Any]) -> str:
     comm = ", ".join(f"{k} {v}" for k, v in sorted(r["comm_errors"].items())) or "none"
     return (f"| {r['condition']} | {r['iterations']} | {r['median_s']:.3f} | {r['p95_s']:.3f} | "
@@ -94,9 +132,10 @@ def _cmd(args: argparse.Namespace) -> int:
     for name, drop, delay in CONDITIONS:
         rows.append(measure_condition(name, drop, delay, iterations=args.iterations, t_move=args.t_move,
                                       t_rest=args.t_rest, overlap=not args.no_overlap, seed=args.seed))
+    rec = measure_recovery()
     if args.json:
         print(json.dumps({"machine": platform.processor() or platform.machine(),
-                          "target_ratio": PERIOD_TARGET, "conditions": rows}))
+                          "target_ratio": PERIOD_TARGET, "conditions": rows, "recovery": rec}))
         return 0
     budget = args.t_move + args.t_rest
     print(f"real DynamixelRobot on the pty emulators, t_move {args.t_move:g} s + t_rest {args.t_rest:g} s, "
@@ -107,6 +146,10 @@ def _cmd(args: argparse.Namespace) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(_fmt(r))
+    print(f"one servo's reply bad 3 times in a row (median of {rec['repeats']}): observe() takes "
+          f"{rec['corrupt_x3_ms']:.0f} ms when corrupted, {rec['drop_x3_ms']:.0f} ms when lost, "
+          f"{rec['clean_ms']:.0f} ms clean; {rec['read_recoveries']} reads recovered, "
+          f"{rec['faults']} reconnects")
     return 0
 
 

@@ -24,6 +24,10 @@ def test_bench_hardware_reports_three_bus_conditions(capsys: pytest.CaptureFixtu
     assert rows["5% dropped"]["replies_dropped"] > 0
     assert rows["5% dropped"]["comm_errors"].get("timeout", 0) >= rows["5% dropped"]["replies_dropped"]
     assert rows["3 ms delay"]["delay_ms"] == 3.0
+    # Three bad replies in a row from one servo cost one observation a little time, no fault.
+    rec = out["recovery"]
+    assert rec["read_recoveries"] == 2 * rec["repeats"] and rec["faults"] == 0
+    assert rec["corrupt_x3_ms"] > rec["clean_ms"] and rec["drop_x3_ms"] > rec["corrupt_x3_ms"]
 
 
 def test_bench_hardware_refuses_bad_numbers(capsys: pytest.CaptureFixture[str]) -> None:
