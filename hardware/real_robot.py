@@ -266,6 +266,7 @@ class DynamixelRobot(Robot):
                     polls_until = None  # no more polls in this window
 
     async def torque_off(self) -> None:
+        self._move_end = self._prefetch = None  # a limp body: no rest or reading carries over
         await self.bus.torque_off()
 
     # -- streaming and status -------------------------------------------------------------------
