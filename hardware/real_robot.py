@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 
 READ_HISTORY = 10  # state reads remembered to time the next one
 READ_GUARD_S = 0.005  # slack on top of the slowest recent read
-PREFETCH_FRESH_S = 0.5  # a state read at the end of a rest serves an observe() this soon after
+PREFETCH_FRESH_S = 0.5  # a state read at the end of a rest serves an observe() this soon after it
 
 
 def build_bus(cfg: RobotConfig, port: str | None = None) -> DynamixelBus:
@@ -91,7 +91,7 @@ class DynamixelRobot(Robot):
         self.overlap = overlap
         self._reply_timeout_s = config.bus.reply_timeout_ms / 1000.0
         self._move_end: float | None = None  # end of the last completed move window
-        self._prefetch: tuple[float, BusState | CommunicationError] | None = None
+        self._prefetch: tuple[float, BusState | CommunicationError] | None = None  # (rest end, reading)
         self._read_s: deque[float] = deque(maxlen=READ_HISTORY)  # recent state-read durations
 
     @classmethod
@@ -144,8 +144,8 @@ class DynamixelRobot(Robot):
         pre, self._prefetch = self._prefetch, None
         if pre is None:
             return None
-        t_end, got = pre
-        if self.clock() - t_end > PREFETCH_FRESH_S:
+        rest_end, got = pre
+        if self.clock() - rest_end > PREFETCH_FRESH_S:
             return None  # something came between the rest and this observe: read again
         if isinstance(got, CommunicationError):
             raise got
@@ -240,7 +240,7 @@ class DynamixelRobot(Robot):
             state: BusState | CommunicationError = await self._read_state()
         except CommunicationError as exc:
             state = exc  # observe() reports it
-        self._prefetch = (self.clock(), state)
+        self._prefetch = (end, state)
         await self._wait_until(end, polls_until=None)
 
     async def _wait_until(self, end: float, polls_until: float | None) -> None:
