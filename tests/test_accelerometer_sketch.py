@@ -126,19 +126,22 @@ int main() { setup(); for (;;) loop(); }
 """
 
 
-@pytest.fixture(scope="module")
-def sketch_bin(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def build_for_host(d: Path, *defines: str) -> Path:
     if shutil.which("g++") is None:
         pytest.skip("g++ not available")
-    d = tmp_path_factory.mktemp("sketch")
     (d / "Arduino.h").write_text(STUB)
     (d / "sketch.cpp").write_text(SKETCH.read_text())
     (d / "main.cpp").write_text(MAIN)
     exe = d / "accel"
-    r = subprocess.run(["g++", "-std=c++11", "-Wall", "-Werror", "-Wno-unused-function", "-O1",
+    r = subprocess.run(["g++", "-std=c++11", "-Wall", "-Werror", "-Wno-unused-function", "-O1", *defines,
                         "-o", str(exe), str(d / "main.cpp")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return exe
+
+
+@pytest.fixture(scope="module")
+def sketch_bin(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_for_host(tmp_path_factory.mktemp("sketch"))
 
 
 def run_sketch(exe: Path, periods: list[str]) -> tuple[list[object], float, bytes]:
@@ -181,13 +184,28 @@ def test_sketch_ready_then_peak_filtered_values(sketch_bin: Path) -> None:
              (400, -400), (420, -420), (396, -404), (380, -380), (390, -390)]  # a real change
     events, _, _ = run_sketch(sketch_bin, ["0 0"] + periods_of(cands))
     assert isinstance(events[0], Ready) and events[0].version == 1, events
-    assert "k=5" in events[0].info and "period_us=10000" in events[0].info and "timing=edges" in events[0].info
+    info = events[0].info
+    assert "k=5" in info and "period_us=10000" in info and "timing=edges" in info and "filter=median" in info
     got = [e.values for e in events if isinstance(e, Sample)]
     assert got == expected_values(cands), got
     assert got[0] == (108, -196)  # the median of the first five, itself a measurement
     assert not {(2000, 2000), (1500, 1500), (3000, 0), (-2000, 0)} & set(got), "peaks pass"
     assert len(got) == len(cands) - K + 1  # one value per measurement
     assert got[-1][0] >= 380  # the filter follows a real change of posture
+
+
+def test_the_thesis_filter_is_a_build_switch(tmp_path: Path) -> None:
+    # -DTHESIS_PEAK_FILTER=1: K = 4 fresh measurements per value, the one closest to the last
+    # accepted value (the first value: the per-axis median), so a quarter of the rate.
+    exe = build_for_host(tmp_path, "-DTHESIS_PEAK_FILTER=1")
+    first = [(100, -200), (108, -196), (92, -204), (2000, 2000)]
+    impulse = [(1500, 1500), (104, -192), (3000, 0), (-2000, 0)]
+    drift = [(400, -400), (420, -420), (396, -404), (380, -380)]
+    events, _, _ = run_sketch(exe, ["0 0"] + periods_of(first + impulse + drift))
+    assert isinstance(events[0], Ready) and "k=4" in events[0].info and "filter=thesis" in events[0].info
+    assert [e.values for e in events if isinstance(e, Sample)] == [(104, -198), (104, -192), (380, -380)]
+    events, seconds, _ = run_sketch(exe, periods_of([(0, 0)] * 200))
+    assert 23 <= sum(isinstance(e, Sample) for e in events) / seconds <= 25
 
 
 def test_both_axes_at_the_full_rate(sketch_bin: Path) -> None:
@@ -283,6 +301,9 @@ def test_sketch_builds_for_the_atmega328p(tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     objs.append(str(tmp_path / "sketch.o"))
+    r = subprocess.run([*cxx, "-Wall", "-Wextra", "-Werror", "-DTHESIS_PEAK_FILTER=1", "-c", str(sketch),
+                        "-o", str(tmp_path / "sketch_thesis.o")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, "with THESIS_PEAK_FILTER: " + r.stderr
     for src in sorted(core.iterdir()):
         if src.suffix == ".c":
             build([*cc, "-w"], src, tmp_path / f"{src.name}.o")

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from hardware.emulators.pty import PtyDevice
 
-READY_LINE = b"READY curiosom-accel 1 k=5 period_us=10000 timing=edges emulated\n"
+READY_LINE = b"READY curiosom-accel 1 k=5 period_us=10000 timing=edges filter=median emulated\n"
 
 
 def sample_line(values: Sequence[int], bad_checksum: bool = False) -> bytes:

@@ -17,9 +17,12 @@
 // choosing the same sample (its distance is 0) until it leaves the window. So each value is
 // the one of the K newest measurements closest to their per-axis median: a real measurement,
 // never a peak of fewer than K / 2 cycles (2 of K = 5), about 2 periods (20 ms) behind.
+// Build with -DTHESIS_PEAK_FILTER=1 for the thesis's own rule: K = 4 fresh measurements per
+// value, the one closest to the last accepted value, so about 25 values/s.
 //
 // Protocol version 1 (unchanged), 115200 baud, ASCII lines ending in '\n' (docs/hardware.md):
-//   READY curiosom-accel 1 k=5 period_us=<T2> timing=edges   once after reset
+//   READY curiosom-accel 1 k=5 period_us=<T2> timing=edges filter=median   once after reset
+//                                            (filter=thesis with THESIS_PEAK_FILTER)
 //   A <x_mg> <y_mg>*HH                          one value; HH = XOR of the bytes before '*'
 //   E <text>                                    a problem, e.g. "E nopulse x"
 //
@@ -30,7 +33,11 @@ const uint8_t PIN_X = 2;                   // PD2, INT0
 const uint8_t PIN_Y = 3;                   // PD3, INT1
 const uint8_t MASK_X = 1 << 2;             // bit in PIND
 const uint8_t MASK_Y = 1 << 3;
-const uint8_t K = 5;                       // candidates per value (thesis: "~4"); odd: a true median
+#ifndef THESIS_PEAK_FILTER
+#define THESIS_PEAK_FILTER 0
+#endif
+// Candidates per value (thesis: "~4"); for the median rule odd, so the median is one of them.
+const uint8_t K = THESIS_PEAK_FILTER ? 4 : 5;
 const unsigned long NOPULSE_MS = 30;       // 3 periods without a whole cycle: no sensor
 const unsigned long BAUD = 115200UL;
 const uint16_t TICKS_PER_MS = F_CPU / 8 / 1000;
@@ -140,12 +147,38 @@ static void sendValue(long x, long y) {
 long cx[K], cy[K];
 uint8_t filled = 0, head = 0;
 
+long lastX = 0, lastY = 0;
+bool haveLast = false;
+
 static void measurement(long x, long y) {
   cx[head] = x;
   cy[head] = y;
   head = (head + 1) % K;
   if (filled < K) filled++;
   if (filled < K) return;
+#if THESIS_PEAK_FILTER
+  filled = 0;  // the next value takes K fresh measurements
+  if (!haveLast) {
+    // No history yet: the per-axis median is the safest first value.
+    x = median(cx);
+    y = median(cy);
+    haveLast = true;
+  } else {
+    // Closest of K to the last accepted value (squared distance; fits in 32 bits for |a| <= 4 g).
+    uint8_t best = 0;
+    long bestD = 0x7FFFFFFFL;
+    for (uint8_t k = 0; k < K; k++) {
+      long dx = cx[k] - lastX, dy = cy[k] - lastY;
+      long d = dx * dx + dy * dy;
+      if (d < bestD) { bestD = d; best = k; }
+    }
+    x = cx[best];
+    y = cy[best];
+  }
+  lastX = x;
+  lastY = y;
+  sendValue(x, y);
+#else
   // Of the K newest, the measurement closest to their per-axis median (squared distance;
   // fits in 32 bits for |a| <= 4 g), newest first on a tie.
   long mx = median(cx), my = median(cy);
@@ -158,6 +191,7 @@ static void measurement(long x, long y) {
     if (d < bestD) { bestD = d; best = k; }
   }
   sendValue(cx[best], cy[best]);
+#endif
 }
 
 uint8_t seenX = 0, seenY = 0;
@@ -185,7 +219,7 @@ void setup() {
   Serial.print(K);
   Serial.print(F(" period_us="));
   Serial.print((unsigned long)c.t2 / (F_CPU / 8000000UL));  // ticks -> us
-  Serial.println(F(" timing=edges"));
+  Serial.println(THESIS_PEAK_FILTER ? F(" timing=edges filter=thesis") : F(" timing=edges filter=median"));
 }
 
 void loop() {
@@ -201,6 +235,7 @@ void loop() {
       ax.haveRise = ay.haveRise = false;
       interrupts();
       filled = 0;
+      haveLast = false;
     }
     return;
   }
