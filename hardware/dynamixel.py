@@ -31,6 +31,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from hardware.errors import CommunicationError, DeviceNotConnectedError
+from hardware.interlock import MotionInhibitedError, MotionPermit
 
 log = logging.getLogger(__name__)
 
@@ -323,6 +324,12 @@ class DynamixelBus:
         self.reconnect_attempts = 0
         self.sync_writes = 0
         self.last_positions: np.ndarray | None = None  # for non-blocking live views
+        self.motion_permit: MotionPermit | None = None  # the daemon's E-stop interlock
+
+    def _permit(self, what: str) -> None:
+        """Right before a torque-on or goal write: refuse it while the E-stop is engaged."""
+        if self.motion_permit is not None:
+            self.motion_permit.check(what)
 
     # -- running SDK calls on the worker ---------------------------------------------------
     async def _run(self, fn: Callable[[], T]) -> T:
@@ -512,6 +519,7 @@ class DynamixelBus:
         pos = self._read_positions_sync()
         self._write_goal_sync(pos, self.moving_speed)
         for dxl_id in self.ids:
+            self._permit("torque on")
             self._write(dxl_id, "torque_enable", 1)
 
     def _start_sync(self, torque: bool) -> None:
@@ -520,7 +528,12 @@ class DynamixelBus:
             self._check_sync()
             self._configure_sync()
             if torque:
-                self._torque_on_sync()
+                try:
+                    self._torque_on_sync()
+                except MotionInhibitedError:
+                    # An E-stop landed during the connect: stay connected, torque off, so the
+                    # daemon can still turn off any servo that kept torque from before.
+                    log.warning("servo bus connected with torque off: the E-stop is engaged")
         except BaseException:
             self._close_port_sync()
             raise
@@ -662,6 +675,7 @@ class DynamixelBus:
             raise ValueError(f"need {len(self.ids)} goal positions, got shape {ticks.shape}")
         if np.any((ticks < 0) | (ticks > 1023)) or np.any((speeds < 0) | (speeds > 1023)):
             raise ValueError("goal positions and speeds must lie in 0..1023")
+        self._permit("goal position write")
         values = {i: [int(g) & 0xFF, int(g) >> 8, int(v) & 0xFF, int(v) >> 8]
                   for i, g, v in zip(self.ids, ticks, speeds)}
         self._sync_write("goal_position", 4, values)

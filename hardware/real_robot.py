@@ -24,6 +24,7 @@ from hardware.accelerometer import Accelerometer
 from hardware.config import RobotConfig, load_config
 from hardware.dynamixel import BusState, DynamixelBus, GentlePortHandler
 from hardware.errors import CommunicationError
+from hardware.interlock import MotionPermit
 from hardware.preprocess import stretch_g3, ticks_to_rad, ticks_to_x, x_to_ticks
 from hardware.robot import LiveSample, Observation, Robot, RobotInfo
 from hardware.thermal import RestRequired, ThermalDecision, ThermalGuard
@@ -84,6 +85,10 @@ class DynamixelRobot(Robot):
         return cls(cfg, build_bus(cfg, servo_port), Accelerometer(cfg.accelerometer))
 
     # -- lifetime -------------------------------------------------------------------------------
+    def set_motion_permit(self, permit: MotionPermit) -> None:
+        super().set_motion_permit(permit)
+        self.bus.motion_permit = permit
+
     async def connect(self) -> None:
         # Sensor first: if it is missing we fail before any servo stiffens.
         await self.accel.connect()

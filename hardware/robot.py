@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from hardware.interlock import MotionPermit
+
 
 @dataclass(frozen=True)
 class RobotInfo:
@@ -61,6 +63,12 @@ class Robot(abc.ABC):
     """Async robot. Every method may be awaited from the daemon's single event loop."""
 
     info: RobotInfo
+    motion_permit: MotionPermit | None = None  # the daemon's E-stop interlock, if given
+
+    def set_motion_permit(self, permit: MotionPermit) -> None:
+        """Take the daemon's E-stop interlock; a backend that writes to servos from another
+        thread checks it right before every torque-on or goal write (hardware.interlock)."""
+        self.motion_permit = permit
 
     @abc.abstractmethod
     async def connect(self) -> None:

@@ -29,8 +29,22 @@ WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
 
 # ------------------------------------------------------------------ models
+class Storage(BaseModel):
+    ok: bool  # the last write to the data directory succeeded
+    error: str | None  # the last failed write, until one succeeds
+    free_bytes: int | None
+
+
 class Health(BaseModel):
+    """``ok``: learning (or in a go-to), making progress, storage writable; else ``reason``.
+    ``watchdog``: what the systemd watchdog is told (docs/daemon.md, "Health and watchdog")."""
+
     ok: bool
+    mode: str
+    phase: str
+    watchdog: bool
+    reason: str | None
+    storage: Storage
 
 
 class Status(BaseModel):
@@ -44,6 +58,7 @@ class Status(BaseModel):
     robot: dict[str, Any]
     goto: dict[str, Any] | None
     clients: int
+    storage: Storage
 
 
 class Ack(BaseModel):
@@ -94,8 +109,8 @@ api = APIRouter(prefix="/api")
 
 
 @api.get("/health", response_model=Health)
-async def health(runtime: RuntimeDep) -> Health:
-    return Health(ok=runtime.healthy())
+async def health(runtime: RuntimeDep) -> dict[str, Any]:
+    return runtime.health()
 
 
 @api.get("/status", response_model=Status)

@@ -6,7 +6,8 @@ The data directory holds:
 - ``runs.sqlite``: one row per iteration (WAL mode), plus an event log.
 - ``config.json``: the settings, agent config and robot of the current run.
 - ``token``: the bearer token (mode 0600).
-- ``estop``: present while an E-stop is engaged; a restart then keeps torque off.
+- ``estop``: present while an E-stop is engaged; a restart then keeps torque off. Engaging it
+  renames ``.estop.ready`` (written in advance) to ``estop``, so it needs no free space.
 - ``archive/<time>/``: earlier runs moved aside by ``--fresh`` or ``--brain``.
 
 Order and recovery rule. After each iteration the DB row is committed first, then the
@@ -14,9 +15,15 @@ checkpoint is written. A crash between the two leaves row n with checkpoint n-1,
 reverse. On start the checkpoint is the truth: rows after its iteration are deleted (at most the
 one in flight), and the move it recorded as pending is executed again, so at most one iteration
 is lost.
+
+Storage trouble (a full or read-only disk) never stops a state change: the event log and the
+E-stop marker are best effort and the failure is kept in ``Store.storage_error`` for
+/api/status and /api/health. Everything in the data directory is private: the directory is
+0700 and every file in it 0600, whether it existed before or not.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import logging
@@ -28,7 +35,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -43,6 +50,10 @@ DB_NAME = "runs.sqlite"
 CONFIG_NAME = "config.json"
 TOKEN_NAME = "token"
 ESTOP_NAME = "estop"  # present while an E-stop is engaged, so it outlives a restart
+ESTOP_READY = ".estop.ready"  # the marker written in advance; engaging renames it to ESTOP_NAME
+ESTOP_SIZE = 256  # bytes of the marker, rewritten in place (no new disk blocks)
+WRITE_PROBE_BYTES = 64 * 1024  # start-up check: room for about one checkpoint
+DIR_MODE, FILE_MODE = 0o700, 0o600
 HEADER_KEY = "__header__"
 # Rows after the checkpoint that recovery may drop: the one in flight. More means the files
 # were mixed up by hand, and deleting them would destroy data.
@@ -216,6 +227,9 @@ class RunLog:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._lock = threading.Lock()
+        # Created 0600 before SQLite opens it: SQLite gives its -wal and -shm files the
+        # database file's mode.
+        os.close(os.open(self.path, os.O_RDWR | os.O_CREAT, FILE_MODE))
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         # FULL: a committed row survives power loss too, like the fsynced checkpoint after it.
@@ -290,6 +304,9 @@ def load_or_create_token(data_dir: Path) -> str:
     return token
 
 
+Validator = Callable[[dict[str, Any], dict[str, np.ndarray], Path], None]
+
+
 @dataclass
 class Resume:
     """What the start-up found on disk."""
@@ -305,13 +322,73 @@ class Store:
 
     def __init__(self, data_dir: Path) -> None:
         self.dir = Path(data_dir)
-        self.dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        self.dir.mkdir(parents=True, exist_ok=True, mode=DIR_MODE)
         self.checkpoint_path = self.dir / CHECKPOINT_NAME
         self.db_path = self.dir / DB_NAME
         self._log: RunLog | None = None
         self._write_lock = threading.Lock()
         self.last_checkpoint_s = 0.0  # seconds the last checkpoint write took
         self.last_checkpoint_bytes = 0
+        self.storage_error: str | None = None  # the last failed write, until one succeeds
+        self._tighten()
+        self._prepare_estop()
+
+    # -- storage condition -------------------------------------------------------------------
+    def _tighten(self) -> None:
+        """Directory 0700 and every file in it 0600, also in a directory made by someone else."""
+        for root, dirs, files in os.walk(self.dir):
+            for name, want in [(root, DIR_MODE)] + [(os.path.join(root, f), FILE_MODE) for f in files]:
+                try:
+                    st = os.lstat(name)
+                    if not os.path.islink(name) and st.st_mode & 0o777 != want:
+                        os.chmod(name, want)
+                except OSError as exc:
+                    log.warning("cannot set mode %o on %s: %s", want, name, exc.strerror)
+            dirs[:] = [d for d in dirs if not os.path.islink(os.path.join(root, d))]
+
+    def check_writable(self) -> None:
+        """Start-up check: BadConfigError (one line) if the data directory cannot take a write."""
+        probe = self.dir / f".write-probe.{os.getpid()}"
+        try:
+            fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
+            try:
+                os.write(fd, b"\0" * WRITE_PROBE_BYTES)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            raise BadConfigError(f"data directory {self.dir} is not writable: {exc.strerror}") from exc
+        finally:
+            with contextlib.suppress(OSError):
+                probe.unlink()
+
+    def _failed(self, what: str, exc: BaseException) -> None:
+        text = f"{what}: {exc}"
+        if text != self.storage_error:
+            log.error("storage: %s", text)
+        self.storage_error = text
+
+    def _succeeded(self) -> None:
+        if self.storage_error is not None:
+            log.warning("storage: writes succeed again (was: %s)", self.storage_error)
+        self.storage_error = None
+
+    def storage(self) -> dict[str, Any]:
+        """For /api/status and /api/health: ok, the last error, free bytes on the disk."""
+        try:
+            free: int | None = shutil.disk_usage(self.dir).free
+        except OSError:
+            free = None
+        return {"ok": self.storage_error is None, "error": self.storage_error, "free_bytes": free}
+
+    def event(self, kind: str, detail: str = "") -> bool:
+        """Log an event, best effort: a full or read-only disk must not stop what it records."""
+        try:
+            self.log.event(kind, detail)
+        except (sqlite3.Error, OSError) as exc:
+            self._failed(f"event {kind!r} not logged", exc)
+            return False
+        return True
 
     @property
     def log(self) -> RunLog:
@@ -337,36 +414,59 @@ class Store:
         while dest.exists():
             suffix += 1
             dest = dest.with_name(f"{dest.name.split('.')[0]}.{suffix}")
-        dest.mkdir(parents=True)
+        dest.mkdir(parents=True, mode=DIR_MODE)
         for n in present:
             shutil.move(str(self.dir / n), dest / n)
         _fsync_dir(self.dir)
         return dest
 
-    def latest_checkpoint(self) -> tuple[dict[str, Any], dict[str, np.ndarray], Path] | None:
-        """The newest readable checkpoint; falls back to .prev if the newest is damaged."""
+    def latest_checkpoint(self, validate: Validator | None = None
+                          ) -> tuple[dict[str, Any], dict[str, np.ndarray], Path] | None:
+        """The newest usable checkpoint; falls back to .prev if the newest is damaged.
+
+        ``validate(header, arrays, path)`` may raise BadConfigError for a checkpoint that reads
+        but does not hold a whole brain (missing or wrong-shaped arrays): that one is damaged
+        too. A CheckpointMismatchError (another grid or robot) is raised, not skipped. None if
+        there is no checkpoint at all; BadConfigError if there are some but none is usable.
+        """
+        problems: list[str] = []
         for path in (self.checkpoint_path, self.checkpoint_path.with_name(CHECKPOINT_NAME + ".prev")):
+            if path.is_dir():
+                raise BadConfigError(f"{path} is a directory, not a checkpoint; move it out of {self.dir}")
             try:
                 header, arrays = read_checkpoint(path)
+                if validate is not None:
+                    validate(header, arrays, path)
             except FileNotFoundError:
                 continue
+            except CheckpointMismatchError:
+                raise
             except BadConfigError as exc:
                 log.error("%s; trying the previous checkpoint", exc)
+                problems.append(str(exc))
                 continue
             return header, arrays, path
+        if problems and (self.log.last_iteration() or 0) > MAX_ORPHAN_ROWS:
+            raise BadConfigError(f"no usable checkpoint: {'; '.join(problems)}; restore one or start "
+                                 f"over with --fresh (keeps the old files)")
         return None
 
     def open_run(self, expected: dict[str, Any], fresh: bool = False,
-                 brain: Path | None = None) -> Resume:
+                 brain: Path | None = None, validate: Validator | None = None) -> Resume:
         """Decide where the brain comes from and make the log agree with it.
 
-        ``expected`` has ``grid`` and ``robot`` ({kind, name, dim_x}) of this run.
+        ``expected`` has ``grid`` and ``robot`` ({kind, name, dim_x}) of this run; ``validate``
+        checks that a checkpoint's arrays make a brain (see ``latest_checkpoint``).
         Raises CheckpointMismatchError / BadConfigError for files that do not fit.
         """
         if brain is not None:
+            if Path(brain).is_dir():
+                raise BadConfigError(f"--brain {brain} is a directory, not a checkpoint")
             header, arrays = read_checkpoint(Path(brain))
             # A pre-trained brain may come from another robot kind (sim -> real), not another body.
             check_compatible(header, expected, Path(brain), check_robot=False)
+            if validate is not None:
+                validate(header, arrays, Path(brain))
             moved = self.archive_current()
             if moved:
                 log.info("moved the previous run to %s", moved)
@@ -378,7 +478,12 @@ class Store:
                 log.info("--fresh: moved the previous run to %s", moved)
             self.log.event("start", "fresh")
             return Resume(None, None, None)
-        found = self.latest_checkpoint()
+        def fits(header: dict[str, Any], arrays: dict[str, np.ndarray], path: Path) -> None:
+            check_compatible(header, expected, path)
+            if validate is not None:
+                validate(header, arrays, path)
+
+        found = self.latest_checkpoint(fits)
         last_row = self.log.last_iteration()
         if found is None:
             if last_row is not None and last_row > MAX_ORPHAN_ROWS:
@@ -405,26 +510,81 @@ class Store:
                arrays: dict[str, np.ndarray]) -> None:
         """Row first, then the checkpoint (see the module docstring for why)."""
         with self._write_lock:
-            if row is not None:
-                self.log.append(row)
-            t0 = time.perf_counter()
-            data = encode_checkpoint(header, arrays)
-            atomic_write(self.checkpoint_path, data, keep_prev=True)
+            try:
+                if row is not None:
+                    self.log.append(row)
+                t0 = time.perf_counter()
+                data = encode_checkpoint(header, arrays)
+                atomic_write(self.checkpoint_path, data, mode=FILE_MODE, keep_prev=True)
+            except (sqlite3.Error, OSError) as exc:
+                self._failed("checkpoint not written", exc)
+                raise
+            self._succeeded()
             self.last_checkpoint_s = time.perf_counter() - t0
             self.last_checkpoint_bytes = len(data)
 
     @property
     def estop_engaged(self) -> bool:
-        return (self.dir / ESTOP_NAME).exists()
+        return os.path.lexists(self.dir / ESTOP_NAME)
 
-    def set_estop(self, engaged: bool, why: str = "") -> None:
-        """Persist the E-stop: a daemon restarted by systemd or by hand must not start moving."""
-        path = self.dir / ESTOP_NAME
-        if engaged:
-            atomic_write(path, f"{time.strftime('%Y-%m-%d %H:%M:%S')} {why}\n".encode(), mode=0o600)
-        elif path.exists():
-            path.unlink()
-            _fsync_dir(self.dir)
+    def _prepare_estop(self) -> bool:
+        """Write the marker in advance (``.estop.ready``), while there is room; best effort."""
+        ready = self.dir / ESTOP_READY
+        try:
+            if ready.is_file() and ready.stat().st_size == ESTOP_SIZE:
+                return True
+            atomic_write(ready, _estop_text("(time not recorded)"), mode=FILE_MODE)
+        except OSError as exc:
+            log.warning("cannot prepare the E-stop marker %s: %s", ready, exc.strerror)
+            return False
+        return True
+
+    def set_estop(self, engaged: bool, why: str = "") -> bool:
+        """Persist the E-stop: a daemon restarted by systemd or by hand must not start moving.
+
+        Engaging needs no free space: the marker written in advance is filled in place and
+        renamed to ``estop`` (an empty ``estop`` is created if there is none). Releasing
+        renames it back, so the next E-stop finds it ready. Never raises; False (and
+        ``storage_error``) when the disk did not take it.
+        """
+        path, ready = self.dir / ESTOP_NAME, self.dir / ESTOP_READY
+        try:
+            if engaged:
+                if not self.estop_engaged:
+                    with contextlib.suppress(OSError):  # the text is a nicety, the name is the marker
+                        _overwrite(ready, _estop_text(why))
+                    try:
+                        os.replace(ready, path)
+                    except FileNotFoundError:  # none prepared: an empty file needs no data block
+                        os.close(os.open(path, os.O_WRONLY | os.O_CREAT, FILE_MODE))
+                _fsync_dir(self.dir)
+            elif self.estop_engaged:
+                if path.is_file() and path.stat().st_size == ESTOP_SIZE and not ready.exists():
+                    os.replace(path, ready)  # keep its disk block for the next E-stop
+                else:
+                    path.unlink()
+                _fsync_dir(self.dir)
+                self._prepare_estop()
+        except OSError as exc:
+            self._failed(f"E-stop marker not {'written' if engaged else 'removed'}", exc)
+            return False
+        return True
 
     def write_config(self, snapshot: dict[str, Any]) -> None:
-        atomic_write(self.dir / CONFIG_NAME, json.dumps(snapshot, indent=2, default=_json_default).encode())
+        atomic_write(self.dir / CONFIG_NAME, json.dumps(snapshot, indent=2, default=_json_default).encode(),
+                     mode=FILE_MODE)
+
+
+def _estop_text(why: str) -> bytes:
+    line = f"E-stop engaged {time.strftime('%Y-%m-%d %H:%M:%S')} {why}"[:ESTOP_SIZE - 1]
+    return (line.ljust(ESTOP_SIZE - 1) + "\n").encode()
+
+
+def _overwrite(path: Path, data: bytes) -> None:
+    """Rewrite an existing file of the same size in place: no new disk blocks."""
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        os.pwrite(fd, data, 0)
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -12,6 +12,7 @@ import contextlib
 import logging
 import signal
 import socket
+import sqlite3
 import sys
 import time
 from collections.abc import Iterator
@@ -25,7 +26,6 @@ from hardware.robot import Robot, RobotInfo
 from server.app import create_app
 from server.cli import CliError
 from server.persistence import (
-    CheckpointMismatchError,
     Resume,
     Store,
     load_or_create_token,
@@ -110,36 +110,72 @@ def make_robot(settings: Settings) -> Robot:
     return DynamixelRobot.from_config(opts.pop("config", DEFAULT_ROBOT_CONFIG), **opts)
 
 
-def make_agent(settings: Settings, info: RobotInfo, resume: Resume) -> tuple[Agent, dict[str, Any]]:
-    """A new agent for this robot, or the one in the checkpoint."""
-    from brain import Agent, AgentConfig
+def agent_config(settings: Settings, info: RobotInfo) -> Any:
+    """The brain.AgentConfig of this run; BadConfigError for a bad [agent] table."""
+    from brain import AgentConfig
 
     fixed = {"grid", "dim_x"} & set(settings.agent)
     if fixed:
         raise BadConfigError(f"[agent] may not set {sorted(fixed)}: grid is --grid, dim_x is the robot's")
     try:
-        cfg = AgentConfig(grid=settings.grid, dim_x=info.dim_x, seed=settings.seed, **settings.agent)
+        return AgentConfig(grid=settings.grid, dim_x=info.dim_x, seed=settings.seed, **settings.agent)
     except (TypeError, ValueError) as exc:
         raise BadConfigError(f"[agent]: {exc}") from exc
+
+
+def agent_from_checkpoint(header: dict[str, Any], arrays: dict[str, Any], source: Path | None,
+                          cfg: Any) -> Agent:
+    """The brain in a checkpoint; BadConfigError naming what is missing or wrong in it."""
+    from brain import Agent
+
+    try:
+        return Agent.from_state(header["agent"], arrays, expect=cfg)
+    except KeyError as exc:
+        raise BadConfigError(f"{source}: damaged checkpoint, {exc.args[0]!r} is missing") from exc
+    except (ValueError, TypeError, IndexError) as exc:
+        raise BadConfigError(f"{source}: damaged checkpoint, {exc}") from exc
+
+
+def make_agent(settings: Settings, info: RobotInfo, resume: Resume) -> tuple[Agent, dict[str, Any]]:
+    """A new agent for this robot, or the one in the checkpoint."""
+    from brain import Agent
+
+    cfg = agent_config(settings, info)
     if resume.header is None:
         return Agent(cfg), cfg.to_dict()
-    try:
-        agent = Agent.from_state(resume.header["agent"], resume.arrays or {}, expect=cfg)
-    except (KeyError, ValueError) as exc:
-        raise CheckpointMismatchError(f"{resume.source}: {exc}") from exc
+    agent = agent_from_checkpoint(resume.header, resume.arrays or {}, resume.source, cfg)
     if settings.agent and agent.config.to_dict() != cfg.to_dict():
         log.warning("resuming: the checkpoint's agent parameters are kept, [agent] is ignored")
     return agent, agent.config.to_dict()
 
 
 def prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume, dict[str, Any]]:
-    """Everything that can refuse to start, before anything binds a port or moves a servo."""
+    """Everything that can refuse to start, before anything binds a port or moves a servo.
+
+    A data directory that cannot be written (full, read-only, not ours) is a BadConfigError
+    with one line, like every other refused start.
+    """
+    try:
+        return _prepare(settings)
+    except (OSError, sqlite3.Error) as exc:
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        where = getattr(exc, "filename", None) or settings.data_dir
+        raise BadConfigError(f"data directory {settings.data_dir} unusable: {where}: {detail}") from exc
+
+
+def _prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume, dict[str, Any]]:
     store = Store(settings.data_dir)
+    store.check_writable()
     if settings.token is None:
         settings = settings.model_copy(update={"token": load_or_create_token(store.dir)})
     robot = make_robot(settings)
+    cfg = agent_config(settings, robot.info)
+
+    def whole_brain(header: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
+        agent_from_checkpoint(header, arrays, path, cfg)  # a damaged one falls back to .prev
+
     resume = store.open_run({"grid": settings.grid, "robot": robot_identity(robot.info)},
-                            fresh=settings.fresh, brain=settings.brain)
+                            fresh=settings.fresh, brain=settings.brain, validate=whole_brain)
     agent, agent_cfg = make_agent(settings, robot.info, resume)
     store.write_config({"settings": settings.public(), "agent": agent_cfg,
                         "robot": robot_identity(robot.info), "started": time.time(),

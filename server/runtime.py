@@ -10,19 +10,30 @@ Invariants:
   ``agent.discard_pending()``, so the brain never learns a transition that did not happen.
   A pause keeps torque on, so the attempt planned before it stays valid.
 - The mode is derived from a few flags and the agent's go-to state, never stored twice:
-  stopped > fault > paused > resting > goto > learning.
+  stopped > connecting > fault > paused > resting > goto > learning.
+- An E-stop always holds (docs/daemon.md, "Safety guarantees"). ``stop()`` first bumps the stop
+  epoch, sets the flag and revokes the robot's ``MotionPermit`` without an await; every resume
+  (a person's or the automatic recovery) checks the epoch after each of its awaits and gives
+  up if a stop came in between, and only its last, await-free step clears the stop and grants
+  the permit again. Resumes are serialised by a lock and wait for a running stop to finish.
+  So a resume clears a stop only if it started after that stop, and a backend that writes from
+  a worker thread refuses torque-on and goal writes while the permit is revoked.
+- Storage is best effort for everything but the learning commit: the event log and the E-stop
+  marker never stop a state change; the condition is shown in status and health.
 """
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import logging
+import sqlite3
 import time
 from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from hardware.errors import CommunicationError, CuriosomError, SimulationDivergedError
+from hardware.interlock import MotionPermit
 from hardware.postures import NAMED_TILTS
 from hardware.robot import Robot
 from hardware.thermal import RestRequired
@@ -36,7 +47,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-MODES = ("learning", "paused", "goto", "resting", "fault", "stopped")
+MODES = ("learning", "paused", "goto", "resting", "connecting", "fault", "stopped")
 RETRY_REST_S = 30.0  # longest wait before asking a resting robot again
 MAX_DIVERGENCES = 3  # consecutive simulation divergences before we call it a fault
 STOP_STEP_TIMEOUT = 1.0  # seconds hold or torque off may take at shutdown
@@ -102,12 +113,23 @@ class Runtime:
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._wake = asyncio.Event()  # set whenever the loop may be able to run
         self._commit_lock = asyncio.Lock()  # agent.step + its commit vs. other checkpoints
+        # E-stop interlock: see the module docstring.
+        self._stop_epoch = 0  # bumped by every stop (and by shutdown)
+        self._permit = MotionPermit()
+        robot.set_motion_permit(self._permit)
+        self._resume_lock = asyncio.Lock()  # one resume (person or recovery) at a time
+        self._stops_running = 0
+        self._no_stop_running = asyncio.Event()
+        self._no_stop_running.set()
+        self._connecting = False  # a connect (start, resume, recovery) is in progress
 
     # ----------------------------------------------------------------- derived state
     @property
     def mode(self) -> str:
         if self._stopped:
             return "stopped"
+        if self._connecting:
+            return "connecting"
         if self.fault is not None:
             return "fault"
         if self._paused:
@@ -153,6 +175,7 @@ class Runtime:
                       "tilt_axes": info.tilt_axes, "connected": self._connected, "health": health},
             "goto": self.agent.goto_info() or self._goto_last,
             "clients": len(self.hub),
+            "storage": self.store.storage(),
         }
 
     def maps(self) -> dict[str, Any]:
@@ -165,27 +188,51 @@ class Runtime:
     def metrics_since(self, since: int, limit: int = 10_000) -> list[dict[str, Any]]:
         return self.store.log.metrics_since(since, limit)
 
-    def healthy(self) -> bool:
-        """False when the loop should be running but has made no progress for too long."""
-        if self._closed:
-            return False
+    def _stalled_s(self) -> float | None:
+        """Seconds without progress while the loop should run and is past its limit, else None."""
         if self.mode not in ("learning", "goto"):
-            return True
+            return None
         stall = 10.0 + 5.0 * (self.settings.t_move + self.settings.t_rest)
-        return time.monotonic() - self._progress_at < stall
+        idle = time.monotonic() - self._progress_at
+        return idle if idle >= stall else None
+
+    def healthy(self) -> bool:
+        """The watchdog's test: False when shutting down, or when the loop should be running
+        but has made no progress for too long (a wedged bus call). A fault, an E-stop, a pause
+        or a rest is not unhealthy here: a restart would not help them."""
+        return not self._closed and self._stalled_s() is None
+
+    def health(self) -> dict[str, Any]:
+        """/api/health: ``ok`` only while learning (or in a go-to) with progress and storage."""
+        mode, storage, stalled = self.mode, self.store.storage(), self._stalled_s()
+        reasons = []
+        if self._closed:
+            reasons.append("shutting down")
+        if mode == "fault":
+            reasons.append(f"fault: {self.fault}")
+        elif mode not in ("learning", "goto"):
+            reasons.append(mode)
+        if stalled is not None:
+            reasons.append(f"no progress for {stalled:.0f} s in phase {self.phase}")
+        if not storage["ok"]:
+            reasons.append(f"storage: {storage['error']}")
+        return {"ok": not reasons, "mode": mode, "phase": self.phase, "watchdog": self.healthy(),
+                "reason": "; ".join(reasons) or None, "storage": storage}
 
     # ----------------------------------------------------------------- lifecycle
     async def start(self) -> None:
         """Connect the robot and start the loop, the live stream and the watchdog."""
         if self.store.estop_engaged:
             self._stopped = True
+            self._permit.revoke()
             log.warning("the E-stop of an earlier run is still engaged: torque stays off until resume")
         await self._connect()
-        if self._stopped:  # connect() turns torque on; an engaged E-stop wins at once
-            await self._bounded("torque off", self.robot.torque_off())
         # The data directory holds a checkpoint from the first second on, so a new run or one
         # started from --brain resumes as itself even if it dies before its first iteration.
-        await self.checkpoint()
+        try:
+            await self.checkpoint()
+        except CommandError as exc:  # a disk that filled up since the start-up check
+            log.error("%s", exc)
         self._spawn("loop", self._learn_loop())
         self._spawn("live", self._live_loop())
         interval = sdnotify.watchdog_interval()
@@ -198,13 +245,30 @@ class Runtime:
         self._tasks[name] = asyncio.get_running_loop().create_task(coro, name=f"curiosom-{name}")
 
     async def _connect(self) -> None:
+        """Connect the robot; a failure becomes a fault. Shown as mode "connecting" meanwhile.
+
+        If an E-stop is engaged when the connect returns (it may have come during it), torque
+        goes off at once: connect() turns torque on where the backend does not check the permit.
+        """
+        self._connecting = True
+        self.phase = "connect"
+        self._changed()
+        failed: Exception | None = None
         try:
             await self.robot.connect()
             self._connected = True
         except Exception as exc:
+            failed = exc
+        finally:
+            self._connecting = False
+            self.phase = "idle"
+        if failed is not None:
             # Keep serving: the dashboard shows why, and resume retries the connection.
-            self._set_fault(f"cannot connect the robot: {exc}")
-            self._maybe_recover(exc)
+            self._set_fault(f"cannot connect the robot: {failed}")
+            self._maybe_recover(failed)
+        elif self._stopped:
+            await self._bounded("torque off", self.robot.torque_off())
+        self._changed()
 
     async def _cancel(self, name: str) -> None:
         task = self._tasks.pop(name, None)
@@ -219,6 +283,7 @@ class Runtime:
         if self._closed:
             return
         self._closed = True
+        self._stop_epoch += 1  # a resume in flight gives up
         sdnotify.notify("STOPPING=1")
         for name in ("recover", "loop", "live", "watchdog"):
             await self._cancel(name)
@@ -230,6 +295,7 @@ class Runtime:
             await self.checkpoint()
         except Exception:
             log.exception("final checkpoint failed")
+        self._permit.revoke()  # after the hold: from here on, only torque off
         await self._bounded("torque off", self.robot.torque_off())
         log.info("torque off")
         await self._bounded("close", self.robot.close(), CLOSE_TIMEOUT)
@@ -257,62 +323,107 @@ class Runtime:
         self._changed()
 
     async def resume(self) -> None:
-        """Continue learning; after stop or fault, reconnect the robot (torque on) first."""
+        """Continue learning; after stop or fault, reconnect the robot (torque on) first.
+
+        An E-stop pressed at any moment of a resume wins: the resume then raises CommandError
+        and the daemon stays stopped with torque off.
+        """
+        await self._resume(self._stop_epoch, only_from_fault=False)
+
+    async def _resume(self, epoch: int, only_from_fault: bool) -> None:
+        """Resume as if asked when the stop epoch was ``epoch`` (a later stop wins)."""
         if self._closed:
             raise CommandError("the daemon is shutting down")
         if self.mode == "resting":
             raise CommandError("servos are cooling down; learning resumes by itself")
-        if self._stopped or self.fault is not None:
-            await self._cancel("loop")
-            if self.fault is not None:
-                # The devices may be gone: release and open them again (torque on).
-                if self._connected:
-                    await self._bounded("close", self.robot.close(), CLOSE_TIMEOUT)
-                    self._connected = False
-                self.fault = None
-                await self._connect()
+        async with self._resume_lock:
+            await self._no_stop_running.wait()  # a stop that is still turning torque off
+            self._check_epoch(epoch)
+            if only_from_fault and self.mode != "fault":
+                return  # the automatic recovery only resumes from a fault, never from a stop
+            if self._stopped or self.fault is not None:
+                await self._cancel("loop")
+                self._check_epoch(epoch)
                 if self.fault is not None:
-                    self._changed()
-                    raise CommandError(self.fault)
-            # After torque off the body may have collapsed: the planned attempt is void. The
-            # next move re-enables torque (an AX-12A does so on a goal-position write).
-            self._discard_attempt()
-            self._stopped = False
-            self._divergences = 0
-            self.store.log.event("resume", "after stop/fault")
-            self.store.set_estop(False)
-            self._spawn("loop", self._learn_loop())
-        self._paused = False
-        self._goto_last = None
-        self._progress_at = time.monotonic()
-        self._changed()
+                    # The devices may be gone: release and open them again (torque on).
+                    if self._connected:
+                        await self._bounded("close", self.robot.close(), CLOSE_TIMEOUT)
+                        self._connected = False
+                        self._check_epoch(epoch)
+                    self.fault = None
+                    await self._connect()
+                    self._check_epoch(epoch)
+                    if self.fault is not None:
+                        self._changed()
+                        raise CommandError(self.fault)
+                # No await from here on: a stop cannot come in between.
+                # After torque off the body may have collapsed: the planned attempt is void. The
+                # next move re-enables torque (an AX-12A does so on a goal-position write).
+                self._discard_attempt()
+                self._stopped = False
+                self._divergences = 0
+                self._permit.grant()
+                self.store.set_estop(False)
+                self.store.event("resume", "after stop/fault")
+            self._paused = False
+            self._goto_last = None
+            self._progress_at = time.monotonic()
+            self._ensure_loop()
+            self._changed()
 
-    async def stop(self) -> None:
-        """E-stop: abort the move and turn torque off now; learning stays stopped until resume."""
+    def _check_epoch(self, epoch: int) -> None:
+        """After an await of a resume: give up if an E-stop (or shutdown) came meanwhile."""
         if self._closed:
             raise CommandError("the daemon is shutting down")
+        if self._stop_epoch != epoch:
+            raise CommandError("the E-stop was pressed during the resume: still stopped, torque off")
+
+    def _ensure_loop(self) -> None:
+        task = self._tasks.get("loop")
+        if task is None or task.done():
+            self._spawn("loop", self._learn_loop())
+
+    async def stop(self) -> None:
+        """E-stop: abort the move and turn torque off now; learning stays stopped until resume.
+
+        Takes effect before its first await and completes whatever the disk does.
+        """
+        if self._closed:
+            raise CommandError("the daemon is shutting down")
+        self._stop_epoch += 1
         self._stopped = True
-        # Cancel, then torque off at once, then wait for the loop to unwind (it may be finishing
-        # a commit): once cancelled the loop makes no robot call, so nothing turns torque back on.
-        task = self._tasks.pop("loop", None)
-        if task is not None:
-            task.cancel()
-        await self._bounded("torque off", self.robot.torque_off())
-        self._changed()
-        if task is not None:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
-        self.agent.stop_goto()
-        self.phase = "idle"
-        self.store.log.event("stop", "e-stop")
-        self.store.set_estop(True, "E-stop")
-        log.warning("E-stop: torque off")
+        self._permit.revoke()
+        self._stops_running += 1
+        self._no_stop_running.clear()
+        try:
+            # Cancel, then torque off at once, then wait for the loop to unwind (it may be
+            # finishing a commit): once cancelled the loop makes no robot call.
+            task = self._tasks.pop("loop", None)
+            if task is not None:
+                task.cancel()
+            await self._bounded("torque off", self.robot.torque_off())
+            self._changed()
+            if task is not None:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            self.agent.stop_goto()
+            self.phase = "idle"
+            self.store.set_estop(True, "E-stop")
+            self.store.event("stop", "e-stop")
+            log.warning("E-stop: torque off")
+        finally:
+            self._stops_running -= 1
+            if not self._stops_running:
+                self._no_stop_running.set()
 
     async def checkpoint(self) -> dict[str, Any]:
         """Write the checkpoint now (also done after every iteration)."""
         async with self._commit_lock:
             header, arrays = self._snapshot()
-            await self._commit(None, header, arrays)
+            try:
+                await self._commit(None, header, arrays)
+            except (OSError, sqlite3.Error) as exc:
+                raise CommandError(f"checkpoint not written: {exc}") from exc
         return {"iteration": self.iteration, "path": str(self.store.checkpoint_path),
                 "bytes": self.store.last_checkpoint_bytes,
                 "seconds": round(self.store.last_checkpoint_s, 6)}
@@ -354,7 +465,7 @@ class Runtime:
         if not 0 <= target < self.agent.space.n:
             raise InvalidTargetError(f"state {target} is outside 0..{self.agent.space.n - 1}")
         info = self.agent.start_goto(int(target), max_steps)
-        self.store.log.event("goto", f"target {target}, max_steps {info['max_steps']}")
+        self.store.event("goto", f"target {target}, max_steps {info['max_steps']}")
         self._goto_last = None
         self._paused = False
         self._changed()
@@ -366,7 +477,7 @@ class Runtime:
         info = self.agent.goto_info()
         self.agent.stop_goto()
         self._goto_last = {**info, "done": True, "cancelled": True} if info else None
-        self.store.log.event("goto", "cancelled")
+        self.store.event("goto", "cancelled")
         self._paused = True  # stay where we are, like a finished go-to
         self._changed()
 
@@ -401,7 +512,7 @@ class Runtime:
                 except SimulationDivergedError as exc:
                     # The simulation reset itself; redo the same move from the reset body.
                     self._divergences += 1
-                    self.store.log.event("diverged", str(exc))
+                    self.store.event("diverged", str(exc))
                     log.warning("simulation diverged (%d in a row): %s", self._divergences, exc)
                     if self._divergences >= MAX_DIVERGENCES:
                         raise
@@ -427,31 +538,35 @@ class Runtime:
         Long unattended runs should survive a USB hiccup; an E-stop in the meantime wins,
         because the retry only resumes from "fault".
         """
-        if self._closed or not isinstance(exc, (CommunicationError, OSError)):
+        if self._closed or self._stopped or not isinstance(exc, (CommunicationError, OSError)):
             return
         if self._recoveries >= self.settings.fault_retries or "recover" in self._tasks:
             return
         delay = self.settings.fault_retry_s * 2 ** self._recoveries
         self._recoveries += 1
+        epoch = self._stop_epoch  # an E-stop after this fault cancels the retry
         log.warning("trying to resume by itself in %.0f s (attempt %d of %d)", delay,
                     self._recoveries, self.settings.fault_retries)
 
         async def recover() -> None:
             await asyncio.sleep(delay)
             self._tasks.pop("recover", None)
-            if self.mode != "fault" or self._closed:
+            if self.mode != "fault" or self._closed or self._stop_epoch != epoch:
                 return
-            self.store.log.event("recover", f"attempt {self._recoveries}")
-            with contextlib.suppress(CommandError):  # a failed connect schedules the next try
-                await self.resume()
+            self.store.event("recover", f"attempt {self._recoveries}")
+            try:
+                await self._resume(epoch, only_from_fault=True)
+            except CommandError as exc:  # a failed connect schedules the next try itself
+                log.warning("automatic resume did not succeed: %s", exc)
+            except Exception:  # never "Task exception was never retrieved"
+                log.exception("automatic resume failed")
 
         self._spawn("recover", recover())
 
     def _set_fault(self, detail: str) -> None:
         self.fault = detail
         self.phase = "idle"
-        with contextlib.suppress(Exception):
-            self.store.log.event("fault", detail)
+        self.store.event("fault", detail)
         self._changed()
 
     async def _iterate(self) -> None:
@@ -492,7 +607,7 @@ class Runtime:
         if res.goto is not None and res.goto.get("done"):
             why = "reached" if res.goto.get("reached") else "step limit"
             log.info("go-to %s ended: %s after %s steps", res.goto.get("target"), why, res.goto.get("steps"))
-            self.store.log.event("goto", f"target {res.goto.get('target')} ended: {why}")
+            self.store.event("goto", f"target {res.goto.get('target')} ended: {why}")
             self._changed()
 
     def _learn(self, obs: Any, g: np.ndarray, x_sent: np.ndarray | None) -> tuple[Any, IterationRow]:
@@ -548,7 +663,7 @@ class Runtime:
         wait = min(max(wait, 0.5), RETRY_REST_S)
         if not self._resting:
             log.warning("robot needs rest (%s): %s", d.action, d.reason)
-            self.store.log.event("rest", f"{d.action}: {d.reason}")
+            self.store.event("rest", f"{d.action}: {d.reason}")
         self._resting = True
         # The body may go limp meanwhile, so the brain must not learn the attempt; the move is
         # still tried again, and its outcome is a plain observation (first turn).

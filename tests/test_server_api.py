@@ -170,7 +170,8 @@ def test_config_and_health(sim) -> None:
     assert cfg["agent"]["grid"] == "5x5" and cfg["agent"]["dim_x"] == runtime.robot.info.dim_x
     assert TOKEN not in client.get("/api/config").text  # the secret is never served
     assert cfg["settings"]["token_configured"] is True
-    assert client.get("/api/health").json() == {"ok": True}
+    h = client.get("/api/health").json()
+    assert h["watchdog"] and h["storage"]["ok"] and h["ok"] == (h["mode"] in ("learning", "goto"))
 
 
 def test_stop_is_torque_off_until_resume(sim) -> None:
@@ -218,5 +219,5 @@ def test_dashboard_is_served_at_root_and_api_routes_win(tmp_path) -> None:
         r = client.get("/")
         assert r.status_code == 200 and "text/html" in r.headers["content-type"]
         assert client.get("/app.js").status_code == 200
-        assert client.get("/api/health").json() == {"ok": True}
+        assert client.get("/api/health").json()["reason"] == "paused"  # the API, not a file
         assert client.get("/no-such-file").status_code == 404

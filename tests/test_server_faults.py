@@ -87,11 +87,16 @@ class HangingRobot(FakeRobot):
 def test_stuck_loop_withholds_the_watchdog(tmp_path) -> None:
     with daemon(tmp_path, robot=HangingRobot(), grid="3x3") as (client, runtime):
         wait_for(lambda: status(client)["phase"] == "move", what="the hanging move")
-        assert client.get("/api/health").json() == {"ok": True}
+        h = client.get("/api/health").json()
+        assert h["ok"] and h["watchdog"] and h["reason"] is None and h["mode"] == "learning"
         runtime._progress_at -= 1000  # as if the move had hung for 1000 s
-        assert client.get("/api/health").json() == {"ok": False}
-        client.post("/api/pause", headers=H)  # paused: not expected to progress
-        assert client.get("/api/health").json() == {"ok": True}
+        assert runtime.healthy() is False
+        h = client.get("/api/health").json()
+        assert not h["ok"] and not h["watchdog"] and "no progress for 10" in h["reason"]
+        assert "phase move" in h["reason"]
+        client.post("/api/pause", headers=H)  # paused: not expected to progress, not learning
+        h = client.get("/api/health").json()
+        assert (h["ok"], h["watchdog"], h["reason"]) == (False, True, "paused")
         # E-stop aborts even a move that never returns
         assert client.post("/api/stop", headers=H).json()["mode"] == "stopped"
         assert runtime.robot.calls[-1] == "torque_off"

@@ -745,7 +745,7 @@
 
   // ------------------------------------------------------------------ status display
   const MODE_ALIASES = { learn: "learning" };
-  const MODES = new Set(["learning", "paused", "goto", "resting", "fault", "stopped"]);
+  const MODES = new Set(["learning", "paused", "goto", "resting", "connecting", "fault", "stopped"]);
   function setMode(mode) {
     mode = MODE_ALIASES[mode] || mode;
     if (!MODES.has(mode)) return;
