@@ -427,7 +427,8 @@ class Store:
         ``validate(header, arrays, path)`` may raise BadConfigError for a checkpoint that reads
         but does not hold a whole brain (missing or wrong-shaped arrays): that one is damaged
         too. A CheckpointMismatchError (another grid or robot) is raised, not skipped. None if
-        there is no checkpoint at all; BadConfigError if there are some but none is usable.
+        there is no checkpoint at all; BadConfigError (one line with every problem) if there
+        are some but none is usable.
         """
         problems: list[str] = []
         for path in (self.checkpoint_path, self.checkpoint_path.with_name(CHECKPOINT_NAME + ".prev")):
@@ -446,7 +447,7 @@ class Store:
                 problems.append(str(exc))
                 continue
             return header, arrays, path
-        if problems and (self.log.last_iteration() or 0) > MAX_ORPHAN_ROWS:
+        if problems:  # never overwrite a brain that someone may still want to rescue
             raise BadConfigError(f"no usable checkpoint: {'; '.join(problems)}; restore one or start "
                                  f"over with --fresh (keeps the old files)")
         return None
