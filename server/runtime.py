@@ -116,7 +116,8 @@ class Runtime:
         # E-stop interlock: see the module docstring.
         self._stop_epoch = 0  # bumped by every stop (and by shutdown)
         self._permit = MotionPermit()
-        robot.set_motion_permit(self._permit)
+        if hasattr(robot, "set_motion_permit"):  # every hardware.robot.Robot has it
+            robot.set_motion_permit(self._permit)
         self._resume_lock = asyncio.Lock()  # one resume (person or recovery) at a time
         self._stops_running = 0
         self._no_stop_running = asyncio.Event()
@@ -388,11 +389,12 @@ class Runtime:
 
         Takes effect before its first await and completes whatever the disk does.
         """
-        if self._closed:
-            raise CommandError("the daemon is shutting down")
         self._stop_epoch += 1
         self._stopped = True
         self._permit.revoke()
+        if self._closed:  # shutting down turns torque off anyway; keep the stop for the restart
+            self.store.set_estop(True, "E-stop during shutdown")
+            return
         self._stops_running += 1
         self._no_stop_running.clear()
         try:
