@@ -16,7 +16,7 @@ from server import run
 from server.cli import main
 from server.persistence import Store, checkpoint_header, encode_checkpoint, read_checkpoint, robot_identity
 from server.settings import Settings
-from tests.test_safety_storage import fill, small_disk  # noqa: F401  (fixture)
+from tests.test_safety_storage import Disk, small_disk  # noqa: F401  (fixture)
 
 
 def start(data: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, list[str]]:
@@ -35,19 +35,26 @@ def refused(data: Path, capsys: pytest.CaptureFixture[str], *words: str) -> str:
     return err[0]
 
 
-def test_full_data_dir(small_disk: Path, capsys) -> None:  # noqa: F811
-    data = small_disk / "data"
+@pytest.fixture
+def real_disk(small_disk: Disk) -> Path:  # noqa: F811
+    if not small_disk.real:
+        pytest.skip("needs a real small filesystem (mount is not allowed here)")
+    return small_disk.path
+
+
+def test_full_data_dir(real_disk: Path, capsys) -> None:
+    data = real_disk / "data"
     data.mkdir()
-    fill(small_disk)
+    Disk(real_disk, True, pytest.MonkeyPatch()).fill()
     refused(data, capsys, str(data), "No space left on device")
     assert not (data / "brain.npz").exists()
 
 
 @pytest.fixture
-def read_only(small_disk: Path) -> Iterator[Path]:  # noqa: F811
-    (small_disk / "data").mkdir()
-    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
-    yield small_disk / "data"
+def read_only(real_disk: Path) -> Iterator[Path]:
+    (real_disk / "data").mkdir()
+    subprocess.run(["mount", "-o", "remount,ro", str(real_disk)], check=True)
+    yield real_disk / "data"
 
 
 def test_read_only_data_dir(read_only: Path, capsys) -> None:

@@ -1,7 +1,9 @@
 """A full disk and the data directory's permissions.
 
-The full disk is real: a 2 MiB tmpfs mounted for the test (that needs root; without it the
-tests are skipped, see ``small_disk``), filled up while the daemon learns.
+The full disk is real: a 2 MiB tmpfs mounted for the test and filled up while the daemon
+learns. Mounting needs root; without it the disk is faked by making the store's writes raise
+ENOSPC and "database or disk is full" (``Disk.fill``), and start-up cases that need a real
+filesystem are skipped.
 """
 from __future__ import annotations
 
@@ -10,14 +12,17 @@ import errno
 import gc
 import logging
 import os
+import sqlite3
 import stat
 import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from server import persistence
 from server.persistence import ESTOP_NAME, Store, load_or_create_token
 from tests.fakes import FakeRobot, auth, daemon
 from tests.test_server_api import status, wait_for
@@ -25,19 +30,45 @@ from tests.test_server_api import status, wait_for
 H = auth("t" * 32)
 
 
+class Disk:
+    """A small filesystem at ``path`` that can be filled up and freed again."""
+
+    def __init__(self, path: Path, real: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.path, self.real, self._mp = path, real, monkeypatch
+        self._filler: Path | None = None
+
+    def fill(self) -> None:
+        if self.real:
+            self._filler = fill(self.path)
+            return
+
+        def no_space(*a: Any, **kw: Any) -> None:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def db_full(*a: Any, **kw: Any) -> None:
+            raise sqlite3.OperationalError("database or disk is full")
+        self._mp.setattr(persistence, "atomic_write", no_space)
+        self._mp.setattr(persistence.RunLog, "append", db_full)
+        self._mp.setattr(persistence.RunLog, "event", db_full)
+
+    def free(self) -> None:
+        if self._filler is not None:
+            self._filler.unlink()
+        self._mp.undo()
+
+
 @pytest.fixture
-def small_disk(tmp_path: Path) -> Iterator[Path]:
-    """A real 2 MiB filesystem (tmpfs), unmounted afterwards."""
+def small_disk(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Disk]:
+    """A real 2 MiB filesystem (tmpfs), unmounted afterwards; a faked one without root."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m,mode=0755", "tmpfs", str(mnt)],
                        capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip()}")
     try:
-        yield mnt
+        yield Disk(mnt, r.returncode == 0, monkeypatch)
     finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
+        if r.returncode == 0:
+            subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def fill(disk: Path) -> Path:
@@ -58,13 +89,13 @@ def fill(disk: Path) -> Path:
     return filler
 
 
-def test_full_disk_never_blocks_stop_resume_or_the_recovery(small_disk: Path, caplog) -> None:
-    data = small_disk / "data"
+def test_full_disk_never_blocks_stop_resume_or_the_recovery(small_disk: Disk, caplog) -> None:
+    data = small_disk.path / "data"
     caplog.set_level(logging.ERROR, logger="asyncio")
     robot = FakeRobot()
     with daemon(data, robot=robot, grid="3x3", fault_retries=1, fault_retry_s=0.2) as (client, runtime):
         wait_for(lambda: status(client)["iteration"] >= 3, what="iterations")
-        filler = fill(small_disk)
+        small_disk.fill()
         st = wait_for(lambda: (s := status(client))["mode"] == "fault" and s, what="disk-full fault")
         assert "No space left" in st["fault"] or "disk is full" in st["fault"], st["fault"]
         assert st["storage"]["ok"] is False and st["storage"]["error"]
@@ -94,7 +125,7 @@ def test_full_disk_never_blocks_stop_resume_or_the_recovery(small_disk: Path, ca
     never = [r.getMessage() for r in caplog.records if "never retrieved" in r.getMessage()]
     assert never == []
     # Space is freed; the restarted daemon (systemd would) comes up stopped.
-    filler.unlink()
+    small_disk.free()
     robot = FakeRobot()
     with daemon(data, robot=robot, grid="3x3") as (client, runtime):
         st = status(client)
