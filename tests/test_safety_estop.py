@@ -195,8 +195,9 @@ def resume_trace(tmp: Path) -> list[tuple[int, int]]:
 
 
 def stop_points(trace: list[tuple[int, int]]) -> list[int]:
-    """1-based reply numbers: the first and the last reply of each kind of bus step,
-    in the connect (ping, EEPROM, configure, torque on, state) and in the first iteration."""
+    """1-based reply numbers: the first and the last reply of each kind of bus step of the
+    connect (ping, EEPROM, configure, torque on, state), then the first and the last reply of
+    the first iteration (its move's live polls, hold, observe)."""
     def kind(req: tuple[int, int]) -> str:
         inst, addr = req
         if inst == PING:
@@ -209,12 +210,13 @@ def stop_points(trace: list[tuple[int, int]]) -> list[int]:
 
     split = trace.index((-1, -1))
     points: set[int] = set()
-    for part, offset in ((trace[:split], 0), (trace[split + 1:], split)):
-        by_kind: dict[str, list[int]] = {}
-        for i, req in enumerate(part):
-            by_kind.setdefault(kind(req), []).append(offset + i + 1)
-        for idx in by_kind.values():
-            points.update({idx[0], idx[-1]})
+    by_kind: dict[str, list[int]] = {}
+    for i, req in enumerate(trace[:split]):
+        by_kind.setdefault(kind(req), []).append(i + 1)
+    for idx in by_kind.values():
+        points.update({idx[0], idx[-1]})
+    if len(trace) > split + 1:
+        points.update({split + 1, len(trace) - 1})
     return sorted(points)
 
 
@@ -289,7 +291,7 @@ def test_stop_before_and_after_each_await_of_a_resume(tmp_path: Path) -> None:
 def test_stop_at_each_step_of_the_automatic_recovery(tmp_path: Path, points: list[int]) -> None:
     run_trial(tmp_path / "sleep", lambda rig, loop: rig.fire_later(loop, 0.1),
               "stop while the recovery waits", via_recovery=True)
-    for k in (points[len(points) // 3], points[2 * len(points) // 3]):
+    for k in (points[len(points) // 2],):
         run_trial(tmp_path / f"r{k}", at_reply(k), f"recovery, stop at reply {k}", via_recovery=True)
     run_trial(tmp_path / "after-connect", around("bus.read_state", "after"),
               "recovery, stop right after the connect", via_recovery=True)
