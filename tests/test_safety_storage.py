@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 
 from server import persistence
-from server.persistence import ESTOP_NAME, Store, load_or_create_token
+from server.persistence import ESTOP_NAME, ESTOP_READY, Store, load_or_create_token
 from tests.fakes import FakeRobot, auth, daemon
 from tests.test_server_api import status, wait_for
 
@@ -164,3 +164,20 @@ def test_data_dir_is_private_even_if_it_existed(tmp_path: Path) -> None:
     # and a new directory
     Store(tmp_path / "new")
     assert mode_of(tmp_path / "new") == 0o700
+
+
+def test_estop_marker_needs_no_free_space(small_disk: Disk) -> None:
+    if not small_disk.real:
+        pytest.skip("needs a real small filesystem (mount is not allowed here)")
+    store = Store(small_disk.path / "data")
+    assert (store.dir / ESTOP_READY).is_file() and not store.estop_engaged  # written in advance
+    small_disk.fill()
+    for _ in range(3):  # engage and release on the full disk, again and again
+        assert store.set_estop(True, "E-stop") and store.estop_engaged
+        assert "E-stop engaged" in (store.dir / ESTOP_NAME).read_text()
+        assert store.set_estop(False) and not store.estop_engaged
+        assert (store.dir / ESTOP_READY).is_file()  # its disk block kept for the next one
+    (store.dir / ESTOP_READY).unlink()  # none prepared (the disk was full at start-up)
+    assert store.set_estop(True) and store.estop_engaged
+    assert Store(store.dir).estop_engaged  # as a restarted daemon sees it
+    assert store.storage_error is None
