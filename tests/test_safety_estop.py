@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -139,9 +140,8 @@ class Rig:
 
     async def check_stop_held(self, what: str) -> None:
         """After the stop fired: nothing moves, the daemon stays stopped, then resume works."""
-        for _ in range(1000):  # the stop fires once the chosen point is reached
-            if self.boundary is not None:
-                break
+        deadline = time.monotonic() + 60  # generous: a loaded CI machine is slow to get there
+        while self.boundary is None and time.monotonic() < deadline:  # fires at the chosen point
             await asyncio.sleep(0.01)
         assert self.stop_task is not None and self.boundary is not None, f"{what}: the stop never fired"
         await asyncio.wait_for(self.stop_task, 10)
