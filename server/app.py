@@ -11,17 +11,21 @@ import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlencode
 
-from fastapi import APIRouter, FastAPI, HTTPException, Query, WebSocket, WebSocketDisconnect, status
+from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, WebSocket, status
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ValidationError
 
 from server.commands import Command, GotoBody, Strict, run_command
-from server.deps import Authorized, RuntimeDep, SettingsDep, origin_allowed, token_ok
+from server.deps import Authorized, RuntimeDep, SettingsDep, host_allowed, origin_allowed, token_ok
+from server.hub import until_first
 from server.persistence import dumps
 from server.runtime import MODES, CommandError, InvalidTargetError, Runtime
 from server.settings import Settings
-from server.view_bridge import ViewBridge
+from server.view_bridge import COOKIE, ViewBridge
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +72,29 @@ class Maps(BaseModel):
 
 class Metrics(BaseModel):
     metrics: list[dict[str, Any]]
+    next_since: int | None = None  # more rows may follow: ask again with since=next_since
+
+
+class ErrorOut(BaseModel):
+    detail: str
+
+
+class ValidationErrorItem(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ValidationErrorOut(BaseModel):
+    detail: list[ValidationErrorItem]
+
+
+# What each route can answer besides 200 (the OpenAPI schema lists them).
+E401 = {401: {"model": ErrorOut, "description": "missing or wrong bearer token"}}
+E409 = {409: {"model": ErrorOut, "description": "the current mode cannot take this command"}}
+E422 = {422: {"model": ValidationErrorOut, "description": "invalid parameters or body; nothing changed"}}
+METRICS_PAGE = 1000  # the most rows one GET /api/metrics returns
+INT64 = 2 ** 63  # SQLite's integers
 
 
 class ConfigOut(BaseModel):
@@ -103,28 +130,28 @@ async def get_status(runtime: RuntimeDep) -> dict[str, Any]:
     return runtime.status()
 
 
-@api.post("/pause", response_model=Ack, dependencies=[Authorized])
+@api.post("/pause", response_model=Ack, dependencies=[Authorized], responses={**E401, **E409})
 async def pause(runtime: RuntimeDep) -> dict[str, Any]:
     return await _rest_command(runtime, "pause")
 
 
-@api.post("/resume", response_model=Ack, dependencies=[Authorized])
+@api.post("/resume", response_model=Ack, dependencies=[Authorized], responses={**E401, **E409})
 async def resume(runtime: RuntimeDep) -> dict[str, Any]:
     return await _rest_command(runtime, "resume")
 
 
-@api.post("/stop", response_model=Ack, dependencies=[Authorized])
+@api.post("/stop", response_model=Ack, dependencies=[Authorized], responses={**E401, **E409})
 async def stop(runtime: RuntimeDep) -> dict[str, Any]:
     """E-stop: torque off now; learning stays stopped until resume."""
     return await _rest_command(runtime, "stop")
 
 
-@api.post("/checkpoint", response_model=CheckpointOut, dependencies=[Authorized])
+@api.post("/checkpoint", response_model=CheckpointOut, dependencies=[Authorized], responses=E401)
 async def checkpoint(runtime: RuntimeDep) -> dict[str, Any]:
     return await _rest_command(runtime, "checkpoint")
 
 
-@api.post("/goto", response_model=Ack, dependencies=[Authorized])
+@api.post("/goto", response_model=Ack, dependencies=[Authorized], responses={**E401, **E409, **E422})
 async def goto(runtime: RuntimeDep, body: GotoBody) -> dict[str, Any]:
     """Go to a state (index, grid position k, or named posture) with the frozen hyperSOM."""
     return await _rest_command(runtime, "goto", body)
@@ -135,17 +162,28 @@ async def maps(runtime: RuntimeDep) -> dict[str, Any]:
     return runtime.maps()
 
 
-@api.get("/metrics", response_model=Metrics)
-async def metrics(runtime: RuntimeDep, since: int = Query(-1, description="iterations > since"),
-                  limit: int = Query(10_000, ge=1, le=100_000)) -> dict[str, Any]:
-    rows = await asyncio.to_thread(runtime.metrics_since, since, limit)
-    return {"metrics": rows}
+@api.get("/metrics", response_model=Metrics, responses=E422)
+async def metrics(request: Request, runtime: RuntimeDep,
+                  since: int = Query(-1, ge=-INT64, lt=INT64, description="iterations > since"),
+                  limit: int = Query(METRICS_PAGE, ge=1, description=f"rows, at most {METRICS_PAGE} (a larger "
+                                     "limit is cut to that); page on with since=next_since")) -> Response:
+    # One page at a time, read and encoded off the event loop: a crowd of clients asking for
+    # the whole log neither blocks the loop nor holds the store's lock for long.
+    async with request.app.state.metrics_gate:
+        body = await asyncio.to_thread(_metrics_page, runtime, since, min(limit, METRICS_PAGE))
+    return Response(body, media_type="application/json")
+
+
+def _metrics_page(runtime: Runtime, since: int, limit: int) -> bytes:
+    rows = runtime.metrics_since(since, limit)
+    more = len(rows) == limit and rows and isinstance(rows[-1].get("iteration"), int)
+    return dumps({"metrics": rows, "next_since": rows[-1]["iteration"] if more else None}).encode()
 
 
 @api.get("/config", response_model=ConfigOut)
 async def config(runtime: RuntimeDep, settings: SettingsDep) -> dict[str, Any]:
     return {"settings": settings.public(), "agent": runtime.agent_config,
-            "robot": runtime.robot_identity(), "viser_url": runtime.viser_url,
+            "robot": runtime.robot_identity(), "viser_url": VIEW_PATH if runtime.viser_url else None,
             "t_move": settings.t_move, "t_rest": settings.t_rest}
 
 
@@ -185,16 +223,9 @@ async def websocket_endpoint(websocket: WebSocket, runtime: RuntimeDep, settings
             if not sub.offer(dumps(reply)):
                 return
 
-    tasks = [asyncio.create_task(pump()), asyncio.create_task(listen()),
-             asyncio.create_task(sub.dropped.wait())]
     try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        await until_first(pump(), listen(), sub.dropped.wait())
     finally:
-        for t in tasks:
-            t.cancel()
-        for t in tasks:
-            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, Exception):
-                await t
         sub.close()
         if sub.dropped.is_set():
             reason = "server shutting down" if sub.reason == "closing" else sub.reason
@@ -229,6 +260,99 @@ async def _ws_command(runtime: Runtime, settings: Settings, text: str,
     return {"type": "ack", "cmd": command.cmd, **result}
 
 
+# ------------------------------------------------------------------ the 3D view, proxied
+VIEW_PATH = "/view/"
+view_router = APIRouter(include_in_schema=False)
+
+
+def _bridge(conn: Request | WebSocket) -> ViewBridge | None:
+    bridge = getattr(conn.app.state, "view", None)
+    return bridge if bridge is not None and bridge.running else None
+
+
+@view_router.get("/view")
+async def view_root() -> RedirectResponse:
+    return RedirectResponse(VIEW_PATH, status.HTTP_307_TEMPORARY_REDIRECT)
+
+
+@view_router.get("/view/{path:path}")
+async def view_page(request: Request, path: str, settings: SettingsDep, token: str | None = None) -> Response:
+    """viser's page. ``?token=`` proves the token once: it becomes a cookie (HttpOnly,
+    SameSite=Strict, this process only) and the address loses it again."""
+    bridge = _bridge(request)
+    if bridge is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "the 3D view is not running")
+    if token is not None:
+        if not token_ok(settings, token):
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong token for the 3D view")
+        rest = [(k, v) for k, v in request.query_params.multi_items() if k != "token"]
+        target = VIEW_PATH + path + ("?" + urlencode(rest) if rest else "")
+        response = RedirectResponse(target, status.HTTP_303_SEE_OTHER)
+        response.set_cookie(COOKIE, bridge.cookie_value, httponly=True, samesite="strict", path="/view")
+        return response
+    upstream = await bridge.fetch(path, request.url.query)
+    keep = {k: v for k, v in upstream.headers.items() if k.lower() in ("content-type", "cache-control")}
+    return Response(upstream.content, upstream.status_code, keep)
+
+
+@view_router.websocket("/view")
+async def view_socket(websocket: WebSocket, settings: SettingsDep, token: str | None = None) -> None:
+    """viser's websocket: Origin checked at the handshake, then relayed to viser; only a
+    client with the token (``?token=`` or the cookie) may press the view's buttons."""
+    bridge = _bridge(websocket)
+    if bridge is None:
+        await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="the 3D view is not running")
+        return
+    if not origin_allowed(websocket, settings):
+        log.warning("3D view websocket from origin %r refused", websocket.headers.get("origin"))
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="origin not allowed")
+        return
+    if token is not None and not token_ok(settings, token):
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="wrong token")
+        return
+    authenticated = token is not None or bridge.cookie_ok(websocket.cookies.get(COOKIE))
+    await bridge.relay(websocket, authenticated)
+
+
+# ------------------------------------------------------------------ hardening
+def _json_safe(text: Any) -> str:
+    """Text that can always be written as JSON (a lone surrogate cannot be UTF-8)."""
+    return str(text).encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 without echoing the input: NaN, 1e400 (inf) or a lone surrogate in the body cannot
+    be written back as JSON, and the default handler then failed with a 500."""
+    detail = [{"loc": [x if isinstance(x, int) else _json_safe(x) for x in e.get("loc", ())],
+               "msg": _json_safe(e.get("msg", "")), "type": _json_safe(e.get("type", ""))}
+              for e in exc.errors()]
+    return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
+
+
+class HostCheck:
+    """Refuse every request whose Host is not one of our names (DNS rebinding), HTTP and
+    websocket alike, before any route runs."""
+
+    def __init__(self, app: Any, settings: Settings) -> None:
+        self.app = app
+        self.settings = settings
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] in ("http", "websocket"):
+            host = next((v.decode("latin-1") for k, v in scope.get("headers", ()) if k == b"host"), None)
+            if not host_allowed(host, self.settings):
+                log.warning("request with Host %r refused", host)
+                if scope["type"] == "websocket":
+                    await send({"type": "websocket.close", "code": status.WS_1008_POLICY_VIOLATION,
+                                "reason": "host not allowed"})
+                    return
+                response = JSONResponse({"detail": f"Host {_json_safe(host)!r} is not one of this daemon's "
+                                                   "names (see allowed_hosts)"}, status.HTTP_400_BAD_REQUEST)
+                await response(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
 # ------------------------------------------------------------------ app
 def create_app(runtime: Runtime, settings: Settings, web_dir: Path | None = WEB_DIR) -> FastAPI:
     """The app over one runtime; the lifespan starts and stops the runtime (and the 3D view)."""
@@ -252,8 +376,13 @@ def create_app(runtime: Runtime, settings: Settings, web_dir: Path | None = WEB_
                   description="Curiosity-driven self-organisation daemon (Loviken 2015).")
     app.state.runtime = runtime
     app.state.settings = settings
+    app.state.view = None
+    app.state.metrics_gate = asyncio.Semaphore(1)
+    app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
+    app.add_middleware(HostCheck, settings=settings)
     app.include_router(api)
     app.include_router(ws_router)
+    app.include_router(view_router)
     if web_dir is not None and web_dir.is_dir():
         # Mounted last so /api and /ws win; html=True serves index.html at /.
         app.mount("/", StaticFiles(directory=web_dir, html=True), name="web")

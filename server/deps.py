@@ -1,6 +1,7 @@
 """FastAPI dependencies: the runtime, the settings and the bearer-token check."""
 from __future__ import annotations
 
+import ipaddress
 import secrets
 from typing import Annotated
 from urllib.parse import urlsplit
@@ -42,6 +43,37 @@ def require_token(settings: SettingsDep,
 
 
 Authorized = Depends(require_token)
+
+
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
+
+
+def host_allowed(host: str | None, settings: Settings) -> bool:
+    """The Host header names this daemon (a DNS-rebinding page sends its own domain).
+
+    Allowed: loopback names and addresses, the configured ``host``, ``allowed_hosts``, and on a
+    wildcard bind (0.0.0.0, ::) any IP address (a rebinding attack needs a domain name).
+    """
+    if not host:
+        return False
+    try:
+        parts = urlsplit("//" + host)
+        parts.port  # noqa: B018  (raises on a bad port)
+    except ValueError:
+        return False
+    name = (parts.hostname or "").lower()
+    if not name or parts.username is not None or parts.path or parts.query or parts.fragment:
+        return False
+    bound = settings.host.strip("[]").lower()
+    if name in {bound, *(h.strip("[]").lower() for h in settings.allowed_hosts)} or is_loopback(name):
+        return True
+    if bound in WILDCARD_HOSTS:
+        try:
+            ipaddress.ip_address(name)
+            return True
+        except ValueError:
+            return False
+    return False
 
 
 def origin_allowed(conn: HTTPConnection, settings: Settings) -> bool:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import contextlib
+from collections.abc import Awaitable
 from typing import Any
 
 from server.persistence import dumps
@@ -86,3 +88,17 @@ class Hub:
     def close_all(self) -> None:
         for sub in list(self._subs):
             sub.drop("closing")
+
+
+async def until_first(*jobs: Awaitable[Any]) -> None:
+    """Run the jobs (a connection's pumps) until one ends; cancel and reap the others."""
+    tasks = [asyncio.ensure_future(j) for j in jobs]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            # a pump ends by its peer going away; that is not an error of ours
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t

@@ -3,8 +3,14 @@
 The bridge is one more subscriber of the hub: live samples become poses, iterations become
 maps and status. Its update calls only store data and return, so the loop never waits on
 rendering. The view's buttons run on viser's threads and are handed to our event loop with
-``run_coroutine_threadsafe``. viser has no login, so the buttons are only wired on a loopback
-bind; elsewhere the view is look-only and commands need the token through REST or /ws.
+``run_coroutine_threadsafe``.
+
+viser has no login and no Origin check, so it listens on 127.0.0.1 only and browsers reach it
+through the daemon's own port (``/view/``, ``server/app.py``), behind the same Host, Origin and
+token checks as the rest of the API. The proxy adds a secret header to the upstream handshake
+of an authenticated client only, and the view's buttons call back only for a connection that
+carried it: a page talking to viser's port directly, or an unauthenticated client through the
+proxy, can watch but never move the robot.
 """
 from __future__ import annotations
 
@@ -13,13 +19,22 @@ import contextlib
 import importlib
 import json
 import logging
+import secrets
 from typing import Any
 
+import httpx
+
 from server.commands import GotoBody, run_command
+from server.hub import until_first
 from server.runtime import Runtime
 from server.settings import Settings
 
 log = logging.getLogger(__name__)
+
+CONTROL_HEADER = "x-curiosom-view"  # upstream handshake header of an authenticated client
+COOKIE = "curiosom_view"  # the browser's proof of a token, set by GET /view/?token=...
+# viser's client sends whole scenes (meshes) in one message; its own server allows 50 MB.
+MAX_MESSAGE = 50 * 1024 * 1024
 
 
 class ViewBridge:
@@ -29,6 +44,10 @@ class ViewBridge:
         self.view: Any = None
         self._task: asyncio.Task[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        # Both live only in this process's memory: a restart invalidates every session.
+        self._control_secret = secrets.token_urlsafe(32)
+        self.cookie_value = secrets.token_urlsafe(32)
+        self._http: httpx.AsyncClient | None = None
 
     async def start(self) -> bool:
         """Start the view if it is installed; False (and a log line) when it cannot run."""
@@ -46,19 +65,20 @@ class ViewBridge:
             from hardware.sim import BIOLOID_XML
 
             model = BIOLOID_XML
-        controls: dict[str, Any] = {}
-        if self.settings.loopback:
-            controls = {"on_pause": lambda: self._command("pause"),
-                        "on_resume": lambda: self._command("resume"),
-                        "on_goto": lambda body: self._command("goto", body)}
+        controls = {"on_pause": lambda: self._command("pause"),
+                    "on_resume": lambda: self._command("resume"),
+                    "on_goto": lambda body: self._command("goto", body),
+                    "control_header": (CONTROL_HEADER, self._control_secret)}
         try:
             # Building the scene and binding the port take a moment: off the event loop.
+            # Loopback only, whatever the daemon binds: browsers come through the proxy.
             self.view = await asyncio.to_thread(
-                module.ViserView, self.settings.host, self.settings.viser_port, model,
+                module.ViserView, "127.0.0.1", self.settings.viser_port, model,
                 self.runtime.geometry, **controls)
         except Exception as exc:
             log.error("could not start the 3D view (continuing without it): %s", exc)
             return False
+        self._http = httpx.AsyncClient(base_url=self.view.url, timeout=10.0)
         self.runtime.viser_url = self.view.url
         self.view.update_status(self.runtime.status())
         self._task = self._loop.create_task(self._pump(), name="curiosom-view")
@@ -74,6 +94,67 @@ class ViewBridge:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(asyncio.to_thread(self.view.close), 3.0)
             self.runtime.viser_url = None
+        if self._http is not None:
+            await self._http.aclose()
+
+    @property
+    def running(self) -> bool:
+        return self.view is not None and self._http is not None
+
+    def cookie_ok(self, value: str | None) -> bool:
+        return bool(value) and secrets.compare_digest(value.encode(), self.cookie_value.encode())
+
+    # ------------------------------------------------------------ the proxy
+    async def fetch(self, path: str, query: str) -> httpx.Response:
+        """GET one file of viser's page (its client bundle) from its private port."""
+        assert self._http is not None
+        return await self._http.get("/" + path + (f"?{query}" if query else ""),
+                                    headers={"accept-encoding": "identity"})
+
+    async def relay(self, browser: Any, authenticated: bool) -> None:
+        """Join an accepted-to-be browser websocket (Starlette) to viser's, both ways.
+
+        Only an authenticated client's upstream handshake carries the control header.
+        """
+        import websockets  # viser's own dependency  # noqa: PLC0415
+
+        assert self.view is not None
+        headers = {CONTROL_HEADER: self._control_secret} if authenticated else {}
+        offered = list(browser.scope.get("subprotocols") or [])
+        try:
+            upstream = await websockets.connect(
+                self.view.url.replace("http://", "ws://"), additional_headers=headers,
+                subprotocols=offered or None, max_size=MAX_MESSAGE, compression=None,
+                open_timeout=5)
+        except Exception as exc:
+            log.warning("3D view proxy: viser refused the connection: %s", exc)
+            await browser.close(code=1011, reason="3D view unavailable")
+            return
+        await browser.accept(subprotocol=upstream.subprotocol)
+
+        async def down() -> None:
+            async for message in upstream:
+                if isinstance(message, bytes):
+                    await browser.send_bytes(message)
+                else:
+                    await browser.send_text(message)
+
+        async def up() -> None:
+            while True:
+                event = await browser.receive()
+                if event["type"] == "websocket.disconnect":
+                    return
+                data = event.get("bytes")
+                await upstream.send(data if data is not None else event.get("text") or "")
+
+        try:
+            await until_first(down(), up())
+        finally:
+            code = upstream.close_code
+            with contextlib.suppress(Exception):
+                await upstream.close()
+            with contextlib.suppress(Exception):  # 1005/1006 are never sent on the wire
+                await browser.close(code=1000 if code in (None, 1005, 1006, 1015) else code)
 
     async def _pump(self) -> None:
         while True:

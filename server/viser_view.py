@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import secrets
 import threading
 import time
 from collections import deque
@@ -465,6 +466,9 @@ class ViserView:
             ``{"state": i}`` (clicking a tile) or ``{"cancel": True}``.
         rate_hz: the most pushes per second to the browsers.
         postures: the names offered in the go-to dropdown.
+        control_header: ``(name, value)``: a button press or tile click calls back only when
+            the browser's websocket handshake carried this header with this value (the daemon's
+            authenticating proxy adds it). None: every client may press (standalone use).
 
     Callbacks run on viser's threads; the daemon bridges them to its loop itself.
     """
@@ -475,8 +479,11 @@ class ViserView:
                  on_resume: Callable[[], Any] | None = None,
                  on_goto: Callable[[dict[str, Any]], Any] | None = None,
                  rate_hz: float = 20.0, postures: tuple[str, ...] | list[str] = POSTURE_NAMES,
-                 qpos_source: Callable[[], np.ndarray] | None = None) -> None:
+                 qpos_source: Callable[[], np.ndarray] | None = None,
+                 control_header: tuple[str, str] | None = None) -> None:
         self._robot = _Robot(_load_model(model))
+        self._control_header = control_header
+        self.refused = 0  # presses refused because the client was not authenticated
         # Called on the update thread for the exact simulated pose when a `live` message is fed.
         self._qpos_source = qpos_source
         self._inbox: deque[str | dict[str, Any]] = deque(maxlen=256)  # raw protocol messages
@@ -756,8 +763,8 @@ class ViserView:
         return self._layer_lift(layer)(p, h)
 
     def _tile_clicked(self, index: int) -> Callable[[Any], None]:
-        def clicked(_event: Any) -> None:
-            self._call("goto", {"state": index})
+        def clicked(event: Any) -> None:
+            self._press(event, "goto", {"state": index})
         return clicked
 
     def _push_maps(self, mass: np.ndarray, v_s: np.ndarray, state: int | None, goal: int | None) -> None:
@@ -805,10 +812,34 @@ class ViserView:
             self._btn_cancel = gui.add_button("Cancel go-to")
         gui.add_markdown("Tiles: height = V<sub>S</sub>, colour = mass.  \n"
                          "Cyan: last state, orange: goal, white: g(t).  \nClick a tile to go there.")
-        self._btn_pause.on_click(lambda _e: self._call("pause"))
-        self._btn_resume.on_click(lambda _e: self._call("resume"))
-        self._btn_goto.on_click(lambda _e: self._call("goto", {"posture": self._dd_posture.value}))
-        self._btn_cancel.on_click(lambda _e: self._call("goto", {"cancel": True}))
+        self._btn_pause.on_click(lambda e: self._press(e, "pause"))
+        self._btn_resume.on_click(lambda e: self._press(e, "resume"))
+        self._btn_goto.on_click(lambda e: self._press(e, "goto", {"posture": self._dd_posture.value}))
+        self._btn_cancel.on_click(lambda e: self._press(e, "goto", {"cancel": True}))
+
+    def client_authorized(self, client_id: int | None) -> bool:
+        """Whether the viser client ``client_id`` may press buttons (see ``control_header``).
+
+        viser tells a GUI callback only the client's id; the handshake's headers are found in
+        its table of live connections. Anything unexpected there refuses (fails closed).
+        """
+        if self._control_header is None:
+            return True
+        name, value = self._control_header
+        live = getattr(getattr(self.server, "_websock_server", None), "_live_connections", None)
+        conn = live.get(client_id) if isinstance(live, dict) and client_id is not None else None
+        headers = getattr(getattr(conn, "request", None), "headers", None)
+        given = headers.get(name) if headers is not None else None
+        return isinstance(given, str) and secrets.compare_digest(given.encode(), value.encode())
+
+    def _press(self, event: Any, name: str, *args: Any) -> None:
+        """A GUI event: run the callback only for an authorized client."""
+        client_id = getattr(event, "client_id", None)
+        if not self.client_authorized(client_id):
+            self.refused += 1
+            log.warning("3D view: %s from unauthenticated client %s refused", name, client_id)
+            return
+        self._call(name, *args)
 
     def _call(self, name: str, *args: Any) -> None:
         cb = self._callbacks.get(name)

@@ -117,7 +117,8 @@ def daemon(tmp: Path, robot: Robot | None = None, web: bool = False,
         agent, cfg = run.make_agent(settings, robot.info, resume)
     runtime = Runtime(robot, agent, store, settings, resume, agent_config=cfg)
     app = create_app(runtime, settings) if web else create_app(runtime, settings, web_dir=None)
-    with TestClient(app) as client:
+    # A loopback Host, as a browser on the robot PC sends (the app refuses other names).
+    with TestClient(app, base_url="http://127.0.0.1") as client:
         yield client, runtime
 
 

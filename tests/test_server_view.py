@@ -25,8 +25,12 @@ def test_view_is_served_fed_and_its_buttons_reach_the_runtime(tmp_path) -> None:
         bridge = client.app.state.view
         assert bridge is not None and bridge.view is not None
         cfg = client.get("/api/config").json()
-        assert cfg["viser_url"] == f"http://127.0.0.1:{port}"
-        assert httpx.get(cfg["viser_url"], timeout=5).status_code == 200
+        # browsers get the view through the daemon's port; viser itself listens on loopback
+        assert cfg["viser_url"] == "/view/"
+        assert runtime.viser_url == f"http://127.0.0.1:{port}"
+        assert httpx.get(runtime.viser_url, timeout=5).status_code == 200
+        page = client.get("/view/")
+        assert page.status_code == 200 and "<html" in page.text.lower()
         # iterations reach the view as maps, live samples as poses
         wait_for(lambda: bridge.view.maps_pushed is not None and bridge.view.frames > 3, what="view updates")
         # a GUI button runs on a viser thread; the command lands on the daemon's loop

@@ -1119,7 +1119,11 @@
       const raw = cfg && cfg.viser_url;
       if (raw) {
         const src = viserSrc(raw);
-        const frame = el("iframe", { id: "viser-frame", src, title: "3D view of the robot and the maps" });
+        // The daemon's own /view/ proxy lets the view's buttons act only for a client that
+        // proved the token (it turns ?token= into a cookie); never send it to another origin.
+        const u = new URL(src);
+        if (S.token && u.origin === location.origin) u.searchParams.set("token", S.token);
+        const frame = el("iframe", { id: "viser-frame", src: u.toString(), title: "3D view of the robot and the maps" });
         const host = $("#view3d");
         $("#viser-none").hidden = true;
         host.appendChild(frame);

@@ -1,0 +1,157 @@
+"""No web page can move the robot through the 3D view (issue #10).
+
+A real daemon (fast simulated Bioloid, real uvicorn, real viser) is put in E-stop; then a real
+websocket client that speaks viser's own protocol (zstd + msgpack frames down, msgpack up)
+presses the view's "Resume" button, the press that used to clear a persisted E-stop. Only a
+client with the right Origin *and* the token may make it count: through the daemon's proxy
+with a foreign Origin (refused at the handshake), with no token or a wrong one, with a foreign
+Host, and straight at viser's private port, the robot stays stopped with torque off.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import httpx
+import pytest
+
+viser = pytest.importorskip("viser")
+msgpack = pytest.importorskip("msgspec.msgpack")
+zstandard = pytest.importorskip("zstandard")
+from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
+from websockets.sync.client import ClientConnection, connect  # noqa: E402
+
+from tests.test_web_support import REAL_TOKEN, RealDaemon, wait_until  # noqa: E402
+
+SUBPROTOCOL = f"viser-v{viser.__version__}"
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory):
+    d = RealDaemon(tmp_path_factory.mktemp("security-view"), viser=True)
+    try:
+        assert d.view is not None and d.view.running, "the daemon did not start the 3D view"
+        yield d
+    finally:
+        d.stop()
+
+
+def _frames(ws: ClientConnection, seconds: float) -> list[dict[str, Any]]:
+    """viser messages received within ``seconds`` (its wire format: two little-endian sizes,
+    the zstd-compressed msgpack payload, then raw buffers)."""
+    out: list[dict[str, Any]] = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            raw = ws.recv(timeout=max(0.01, end - time.monotonic()))
+        except TimeoutError:
+            break
+        assert isinstance(raw, bytes)
+        size, csize = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
+        inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + csize], max_output_size=size)
+        out.extend(msgpack.decode(inner)["messages"])
+    return out
+
+
+def _press(ws: ClientConnection, label: str) -> None:
+    """Do what viser's page does: report a camera (the client then counts as connected), find
+    the button among the GUI messages, and send its click."""
+    buttons: dict[str, str] = {}
+    deadline = time.monotonic() + 15
+    while label not in buttons and time.monotonic() < deadline:
+        for m in _frames(ws, 0.5):
+            if m.get("type") == "GuiButtonMessage":
+                buttons[m["props"]["label"]] = m["uuid"]
+    assert label in buttons, f"no {label!r} button in the view's messages ({sorted(buttons)})"
+    ws.send(msgpack.encode({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+                            "position": [1.0, 0.0, 0.5], "fov": 1.0, "near": 0.01, "far": 100.0,
+                            "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 0.0],
+                            "up_direction": [0.0, 0.0, 1.0]}))
+    _frames(ws, 0.3)
+    ws.send(msgpack.encode({"type": "GuiUpdateMessage", "uuid": buttons[label], "updates": {"value": True}}))
+    _frames(ws, 0.3)
+
+
+def _stop(real: RealDaemon) -> None:
+    r = httpx.post(real.url + "/api/stop", headers={"Authorization": f"Bearer {REAL_TOKEN}"}, timeout=10)
+    assert r.status_code == 200, r.text
+    assert real.runtime.mode == "stopped" and real.runtime.store.estop_engaged
+
+
+def _still_stopped(real: RealDaemon, refused_before: int) -> None:
+    # The press reached viser (it counted a refusal) and nothing happened to the robot.
+    assert wait_until(lambda: real.view.view.refused > refused_before, 5), "the press never reached the view"
+    time.sleep(0.5)  # a command would have been scheduled on the daemon's loop by now
+    assert real.runtime.mode == "stopped"
+    assert real.runtime.store.estop_engaged, "the persisted E-stop was cleared"
+
+
+def _view_ws(real: RealDaemon, query: str = "", **kw: Any) -> ClientConnection:
+    return connect(real.url.replace("http://", "ws://") + "/view" + query,
+                   subprotocols=[SUBPROTOCOL], open_timeout=10, **kw)
+
+
+def test_a_foreign_origin_is_refused_at_the_handshake(real) -> None:
+    with pytest.raises(InvalidStatus) as err:
+        _view_ws(real, origin="http://evil.example")
+    assert err.value.response.status_code == 403
+    # with the token too: a page of another site never gets the view's socket
+    with pytest.raises(InvalidStatus):
+        _view_ws(real, f"?token={REAL_TOKEN}", origin="http://evil.example")
+
+
+def test_a_foreign_host_is_refused(real) -> None:
+    with pytest.raises(InvalidStatus):
+        _view_ws(real, additional_headers={"Host": "rebind.example"})
+    r = httpx.get(real.url + "/view/", headers={"Host": "rebind.example"}, timeout=10)
+    assert r.status_code == 400
+
+
+def test_a_wrong_token_is_refused(real) -> None:
+    with pytest.raises(InvalidStatus):
+        _view_ws(real, "?token=" + "x" * 32, origin=real.url)
+    assert httpx.get(real.url + "/view/?token=" + "x" * 32, timeout=10).status_code == 401
+
+
+def test_without_the_token_the_view_can_watch_but_not_resume(real) -> None:
+    _stop(real)
+    before = real.view.view.refused
+    with _view_ws(real, origin=real.url) as ws:
+        _press(ws, "Resume")
+    _still_stopped(real, before)
+
+
+def test_viser_own_port_cannot_resume_either(real) -> None:
+    _stop(real)
+    before = real.view.view.refused
+    direct = real.runtime.viser_url.replace("http://", "ws://")
+    with connect(direct, subprotocols=[SUBPROTOCOL], origin="http://evil.example", open_timeout=10) as ws:
+        _press(ws, "Resume")
+    _still_stopped(real, before)
+
+
+def test_with_origin_and_token_the_press_resumes(real) -> None:
+    _stop(real)
+    # the dashboard's way: the page proves the token once and gets a cookie for the socket
+    page = httpx.get(real.url + f"/view/?token={REAL_TOKEN}", timeout=10, follow_redirects=False)
+    assert page.status_code == 303 and page.headers["location"] == "/view/"
+    cookie = page.headers["set-cookie"]
+    assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+    assert httpx.get(real.url + "/view/", timeout=10).status_code == 200  # viser's page
+    value = cookie.split(";")[0]
+    with _view_ws(real, origin=real.url, additional_headers={"Cookie": value}) as ws:
+        _press(ws, "Resume")
+        assert wait_until(lambda: real.runtime.mode == "learning", 10), real.runtime.mode
+    assert not real.runtime.store.estop_engaged
+    # a non-browser client may give the token in the address instead
+    _stop(real)
+    with _view_ws(real, f"?token={REAL_TOKEN}") as ws:
+        _press(ws, "Resume")
+        assert wait_until(lambda: real.runtime.mode == "learning", 10), real.runtime.mode
+
+
+def test_a_closed_view_socket_is_not_a_crash(real) -> None:
+    with _view_ws(real, origin=real.url) as ws:
+        assert _frames(ws, 1.0), "the proxy relayed nothing"
+    with pytest.raises(ConnectionClosed):
+        ws.recv(timeout=1)
