@@ -17,8 +17,22 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
+def _exactly_one(schema: dict[str, Any]) -> None:
+    """OpenAPI: exactly one of the four targets is given (not null). null counts as absent,
+    so each branch requires its own field with its non-null schema."""
+    props = schema.get("properties", {})
+    branches = []
+    for name in ("state", "k", "posture", "cancel"):
+        spec = props.get(name, {})
+        options = [o for o in spec.get("anyOf", [spec]) if o.get("type") != "null"]
+        branches.append({"required": [name], "properties": {name: options[0] if len(options) == 1 else {"anyOf": options}}})
+    schema["oneOf"] = branches
+
+
 class GotoBody(Strict):
     """Exactly one of state, k, posture or cancel."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one)
 
     state: int | None = Field(None, ge=0, description="state index, 0-based")
     k: list[int] | None = Field(None, min_length=2, max_length=3, description="grid position, 1-based")

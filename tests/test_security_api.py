@@ -1,0 +1,166 @@
+"""Hostile input to the REST API (issue #10): never a 5xx, never a foreign Host.
+
+Hand-picked bodies that used to give 500 (non-finite numbers, a lone surrogate, an integer
+past SQLite's range), the OpenAPI schema's status codes and go-to's "exactly one of", the Host
+check on every route (DNS rebinding), and schemathesis over the whole schema against a real
+uvicorn serving the real app over the simulated Bioloid.
+"""
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import httpx
+import pytest
+from starlette.websockets import WebSocketDisconnect
+
+from tests.fakes import auth, daemon
+from tests.test_server_api import status
+
+TOKEN = "t" * 32
+H = auth(TOKEN)
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory):
+    with daemon(tmp_path_factory.mktemp("security-api"), paused=True) as (client, runtime):
+        yield client, runtime
+
+
+@pytest.mark.parametrize("raw", [
+    b'{"state": NaN}', b'{"state": Infinity}', b'{"state": -Infinity}', b'{"state": 1e400}',
+    b'{"state": "\\ud800"}', b'{"posture": "\\udfff"}', b'{"\\ud800": 1}', b'{"k": [NaN, 1]}',
+    b'{"state": 1, "max_steps": 1e400}',
+])
+def test_non_finite_and_surrogate_bodies_are_422_with_json(sim, raw: bytes) -> None:
+    client, runtime = sim
+    before = status(client)
+    r = client.post("/api/goto", content=raw, headers={**H, "content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    detail = json.loads(r.content)["detail"]  # strict JSON: no NaN, valid UTF-8
+    assert detail and all(isinstance(d["msg"], str) for d in detail)
+    after = status(client)
+    assert after["mode"] == before["mode"] and after["goto"] == before["goto"]
+
+
+@pytest.mark.parametrize("since", ["9223372036854775808", "-9223372036854775809", str(10 ** 30)])
+def test_metrics_since_out_of_range_is_422(sim, since: str) -> None:
+    client, _ = sim
+    r = client.get("/api/metrics", params={"since": since})
+    assert r.status_code == 422, r.text
+    assert client.get("/api/metrics", params={"since": str(2 ** 63 - 1)}).json()["metrics"] == []
+
+
+def test_openapi_lists_real_status_codes_and_goto_exactly_one(sim) -> None:
+    client, _ = sim
+    paths = client.get("/openapi.json").json()["paths"]
+    want = {("/api/pause", "post"): {"401", "409"}, ("/api/resume", "post"): {"401", "409"},
+            ("/api/stop", "post"): {"401", "409"}, ("/api/checkpoint", "post"): {"401"},
+            ("/api/goto", "post"): {"401", "409", "422"}, ("/api/metrics", "get"): {"422"}}
+    for (path, method), codes in want.items():
+        listed = set(paths[path][method]["responses"])
+        assert codes <= listed, f"{method.upper()} {path} lists {sorted(listed)}"
+    body = paths["/api/goto"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    if "$ref" in body:
+        name = body["$ref"].rsplit("/", 1)[1]
+        body = client.get("/openapi.json").json()["components"]["schemas"][name]
+    branches = body["oneOf"]
+    assert sorted(b["required"][0] for b in branches) == ["cancel", "k", "posture", "state"]
+    # each branch wants its field non-null, so a null is "not given" as in the API
+    assert all("null" not in json.dumps(b) for b in branches)
+
+
+ROUTES = [("get", "/api/health"), ("get", "/api/status"), ("get", "/api/maps"), ("get", "/api/metrics"),
+          ("get", "/api/config"), ("get", "/openapi.json"), ("get", "/view/"), ("post", "/api/pause"),
+          ("post", "/api/goto")]
+
+
+@pytest.mark.parametrize("method,path", ROUTES)
+@pytest.mark.parametrize("host", ["evil.example", "evil.example:8000", "127.0.0.1.evil.example",
+                                  "localhost.evil.example", "", "127.0.0.1:notaport", "user@127.0.0.1"])
+def test_a_foreign_host_is_refused_on_every_route(sim, method: str, path: str, host: str) -> None:
+    client, runtime = sim
+    before = status(client)
+    r = client.request(method, path, headers={**H, "host": host}, json={"posture": "back"} if method == "post" else None)
+    assert r.status_code == 400, (host, r.status_code, r.text)
+    assert "Host" in r.json()["detail"]
+    assert status(client)["mode"] == before["mode"]
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1:8000", "localhost", "LOCALHOST:1", "[::1]:8000", "127.0.0.2"])
+def test_loopback_hosts_are_served(sim, host: str) -> None:
+    client, _ = sim
+    assert client.get("/api/health", headers={"host": host}).status_code == 200
+
+
+def test_the_websocket_refuses_a_foreign_host(sim) -> None:
+    client, _ = sim
+    with pytest.raises(WebSocketDisconnect):
+        with client.websocket_connect("/ws", headers={"host": "rebind.example"}) as ws:
+            ws.receive_text()
+    with client.websocket_connect("/ws", headers={"host": "localhost:8000"}) as ws:
+        assert json.loads(ws.receive_text())["type"] == "hello"
+
+
+def test_configured_names_are_served(tmp_path) -> None:
+    with daemon(tmp_path, allowed_hosts=("robot.lan",)) as (client, _):
+        assert client.get("/api/status", headers={"host": "robot.lan:8000"}).status_code == 200
+        assert client.get("/api/status", headers={"host": "other.lan"}).status_code == 400
+    # a wildcard bind serves IP addresses (a rebinding page needs a name), not other names
+    with daemon(tmp_path, host="0.0.0.0") as (client, _):
+        assert client.get("/api/status", headers={"host": "192.168.1.20:8000"}).status_code == 200
+        assert client.get("/api/status", headers={"host": "[fe80::1]:8000"}).status_code == 200
+        assert client.get("/api/status", headers={"host": "evil.example"}).status_code == 400
+
+
+# ----------------------------------------------------------------------------- schemathesis
+schemathesis = pytest.importorskip("schemathesis")
+from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
+from hypothesis.errors import Unsatisfiable  # noqa: E402
+from schemathesis.generation import GenerationMode  # noqa: E402
+
+from tests.test_web_support import RealDaemon  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    d = RealDaemon(tmp_path_factory.mktemp("schemathesis"), paused=True, token=TOKEN)
+    yield d
+    d.stop()
+
+
+# Bounded and repeatable: a fixed number of cases per operation and mode, derandomized, no
+# shrinking phase (a failure still shows its case); the whole run takes seconds, not minutes.
+FUZZ = settings(max_examples=12, derandomize=True, deadline=None, phases=[Phase.explicit, Phase.generate],
+                suppress_health_check=list(HealthCheck), database=None)
+
+
+def test_schemathesis_finds_no_server_error(served) -> None:
+    schema = schemathesis.openapi.from_url(served.url + "/openapi.json")
+    operations = [r.ok() for r in schema.get_all_operations()]
+    assert len(operations) >= 10
+    seen: dict[int, int] = {}
+    for op in operations:
+        for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
+            @FUZZ
+            @given(case=op.as_strategy(generation_mode=mode))
+            def check(case: Any) -> None:
+                # with the token, so bodies reach validation and the runtime, not only the 401
+                response = case.call(base_url=served.url, headers=H, timeout=10)
+                seen[response.status_code] = seen.get(response.status_code, 0) + 1
+                assert response.status_code < 500, \
+                    f"{case.method} {case.formatted_path}: {response.status_code} {response.text[:300]}"
+                ctype = response.headers.get("content-type") or [""]  # schemathesis: lists of values
+                if str(ctype[0] if isinstance(ctype, list) else ctype).startswith("application/json"):
+                    # strict JSON (no NaN), whatever was sent
+                    json.loads(response.text, parse_constant=lambda c: pytest.fail(f"{c} from {case.formatted_path}"))
+            try:
+                check()
+            except Unsatisfiable:
+                # nothing to make wrong: an operation without parameters or body
+                assert mode == GenerationMode.NEGATIVE, f"{op.method} {op.path}"
+    # the run reached past the front door: successes and refusals of bodies both happened
+    assert seen.get(200) and seen.get(422), seen
+    # an E-stop still works after all that
+    r = httpx.post(served.url + "/api/stop", headers=H, timeout=10)
+    assert r.status_code == 200 and r.json()["mode"] == "stopped"
