@@ -8,6 +8,8 @@ import asyncio
 import contextlib
 import json
 import logging
+import sqlite3
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any, Literal
@@ -167,17 +169,34 @@ async def metrics(request: Request, runtime: RuntimeDep,
                   since: int = Query(-1, ge=-INT64, lt=INT64, description="iterations > since"),
                   limit: int = Query(METRICS_PAGE, ge=1, description=f"rows, at most {METRICS_PAGE} (a larger "
                                      "limit is cut to that); page on with since=next_since")) -> Response:
-    # One page at a time, read and encoded off the event loop: a crowd of clients asking for
-    # the whole log neither blocks the loop nor holds the store's lock for long.
+    # One page at a time, read off the event loop, and the gate kept shut twice as long again
+    # after each page: however many clients ask, reading the log takes a third of one core.
     async with request.app.state.metrics_gate:
+        t0 = time.monotonic()
         body = await asyncio.to_thread(_metrics_page, runtime, since, min(limit, METRICS_PAGE))
+        await asyncio.sleep(2 * (time.monotonic() - t0))
     return Response(body, media_type="application/json")
 
 
 def _metrics_page(runtime: Runtime, since: int, limit: int) -> bytes:
-    rows = runtime.metrics_since(since, limit)
-    more = len(rows) == limit and rows and isinstance(rows[-1].get("iteration"), int)
-    return dumps({"metrics": rows, "next_since": rows[-1]["iteration"] if more else None}).encode()
+    """One page of the log as JSON bytes, spliced by SQLite from the rows' stored JSON text.
+
+    Its own read-only connection: in WAL mode a reader never blocks the loop's writes. One
+    aggregate row instead of a Python object per row keeps this thread off the GIL while
+    SQLite works, so a crowd of readers does not slow the event loop either (parsing and
+    re-encoding 1000 rows held the GIL long enough to stretch the iteration period).
+    ``iteration`` is the rowid: the inner scan, and so the concatenation, runs in its order.
+    """
+    db = sqlite3.connect(f"file:{runtime.store.db_path}?mode=ro", uri=True)
+    try:
+        count, last, joined = db.execute(
+            "SELECT count(*), max(iteration), group_concat(metrics, ',') FROM (SELECT iteration, metrics "
+            "FROM iterations WHERE iteration > ? ORDER BY iteration LIMIT ?)", (since, limit)).fetchone()
+    finally:
+        db.close()
+    next_since = last if count == limit else None
+    return b"".join([b'{"metrics":[', (joined or "").encode(), b'],"next_since":',
+                     b"null" if next_since is None else str(next_since).encode(), b"}"])
 
 
 @api.get("/config", response_model=ConfigOut)
