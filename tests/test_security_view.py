@@ -18,7 +18,7 @@ import pytest
 viser = pytest.importorskip("viser")
 msgpack = pytest.importorskip("msgspec.msgpack")
 zstandard = pytest.importorskip("zstandard")
-from websockets.exceptions import ConnectionClosed, InvalidStatus  # noqa: E402
+from websockets.exceptions import InvalidStatus  # noqa: E402
 from websockets.sync.client import ClientConnection, connect  # noqa: E402
 
 from tests.test_web_support import REAL_TOKEN, RealDaemon, wait_until  # noqa: E402
@@ -150,8 +150,11 @@ def test_with_origin_and_token_the_press_resumes(real) -> None:
         assert wait_until(lambda: real.runtime.mode == "learning", 10), real.runtime.mode
 
 
-def test_a_closed_view_socket_is_not_a_crash(real) -> None:
+def test_a_closed_view_socket_leaves_no_connection_behind(real) -> None:
+    live = real.view.view.server._websock_server._live_connections  # viser's table of clients
+    before = len(live)
     with _view_ws(real, origin=real.url) as ws:
         assert _frames(ws, 1.0), "the proxy relayed nothing"
-    with pytest.raises(ConnectionClosed):
-        ws.recv(timeout=1)
+        assert wait_until(lambda: len(live) == before + 1, 5)
+    # the browser went away: the proxy closes its upstream connection too
+    assert wait_until(lambda: len(live) == before, 10), f"{len(live)} viser connections, {before} before"
