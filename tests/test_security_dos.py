@@ -42,6 +42,9 @@ def _fill_log(db_path: Path, rows: int) -> None:
             (i, t0 + (i + rows) * (T_MOVE + T_REST), 3, 4, 4, 1, "[0.1,0.2]", "[0.1,0.2]", "[0.0,0.5]",
              0.016, 0.016, 0.0003, "learn", json.dumps(dict(metrics, iteration=i), separators=(",", ":")))
             for i in range(-rows, 0)))
+    # Written over days, the rows would long be in the main file: do not leave the daemon a
+    # 30 MB write-ahead log to fold in at its first commits.
+    db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
     db.close()
 
 
