@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import subprocess
 import threading
 import warnings
 import time
@@ -121,7 +122,12 @@ def test_eight_whole_log_clients_leave_the_period_within_5_percent(tmp_path: Pat
         for t in threads:
             if t.ident is not None:
                 t.join(timeout=60)
-        rc, _ = d.sigterm(10)
+        try:
+            rc, _ = d.sigterm(10)
+        except subprocess.TimeoutExpired:  # a starved daemon: do not leave it running
+            d.proc.kill()
+            d.proc.wait(10)
+            raise
     assert not errors, errors[:3]
     assert rc == 0, d.stderr()
     figures = f"period {loaded:.3f} s with 8 clients against {idle:.3f} s idle; answers per client {answered}"
