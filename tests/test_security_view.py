@@ -152,6 +152,7 @@ def test_with_origin_and_token_the_press_resumes(real) -> None:
 
 def test_a_closed_view_socket_leaves_no_connection_behind(real) -> None:
     live = real.view.view.server._websock_server._live_connections  # viser's table of clients
+    wait_until(lambda: not live, 10)  # the earlier tests' sockets may still be closing
     before = len(live)
     with _view_ws(real, origin=real.url) as ws:
         assert _frames(ws, 1.0), "the proxy relayed nothing"

@@ -184,7 +184,7 @@ class UvicornThread:
 
     def start(self) -> "UvicornThread":
         self.thread.start()
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # the 3D view makes start-up slow on a loaded machine
         while not self.server.started:
             if time.monotonic() > deadline or not self.thread.is_alive():
                 raise RuntimeError("uvicorn did not start")
