@@ -153,6 +153,8 @@ class Run:
     header: dict[str, Any]
     arrays: dict[str, np.ndarray]
     config: dict[str, Any]
+    reuse_robot: bool = True
+    _robot: Any = None
 
     def agent(self, seed: list[int]) -> Agent:
         agent = Agent.from_state(self.header["agent"], self.arrays)
@@ -164,6 +166,21 @@ class Run:
         return agent
 
     def robot(self, seed: int) -> Any:
+        """The body for one trial, seeded with ``seed``.
+
+        With ``reuse_robot`` one compiled body serves every trial: ``connect()`` resets the
+        physics, the sensor filter and the noise generator from ``robot.seed``, so a reused body
+        behaves as a freshly built one (tests/test_lab_evaluate.py checks the records match)
+        without compiling the MJCF again for each trial.
+        """
+        if self.reuse_robot:
+            if self._robot is None:
+                self._robot = self._build_robot(seed)
+            self._robot.seed = seed
+            return self._robot
+        return self._build_robot(seed)
+
+    def _build_robot(self, seed: int) -> Any:
         sim = self.config.get("sim") or {}
         name = (self.header.get("robot") or {}).get("name", "")
         arm = sim.get("remove_arm")
@@ -173,18 +190,20 @@ class Run:
                           tilt_axes=int(sim.get("tilt_axes", 2)))
 
 
-def load_run(path: Path) -> Run:
+def load_run(path: Path, config: dict[str, Any] | None = None) -> Run:
+    """A checkpoint and the run's config.json (read beside it unless ``config`` is given)."""
     path = Path(path)
     if not path.exists():
         raise CliError(f"run not found: {path}")
     header, arrays, ckpt = load_checkpoint(path)
     cfg_path = (path if path.is_dir() else ckpt.parent) / CONFIG_NAME
-    config: dict[str, Any] = {}
-    if cfg_path.is_file():
-        try:
-            config = json.loads(cfg_path.read_text())
-        except ValueError as exc:
-            raise CliError(f"{cfg_path} is not valid JSON: {exc}") from exc
+    if config is None:
+        config = {}
+        if cfg_path.is_file():
+            try:
+                config = json.loads(cfg_path.read_text())
+            except ValueError as exc:
+                raise CliError(f"{cfg_path} is not valid JSON: {exc}") from exc
     try:
         Agent.from_state(header["agent"], arrays)
     except (KeyError, ValueError) as exc:
@@ -263,8 +282,10 @@ def directions_for(tests: list[str]) -> list[str]:
 
 
 def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | None = None,
-                 threshold: float = 0.5) -> dict[str, Any]:
-    run = load_run(path)
+                 threshold: float = 0.5, config: dict[str, Any] | None = None,
+                 reuse_robot: bool = True) -> dict[str, Any]:
+    run = load_run(path, config)
+    run.reuse_robot = reuse_robot
     probe = run.agent([seed])
     steps = int(max_steps or probe.config.goto_max_steps)
     tests = tests_for(probe)

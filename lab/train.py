@@ -31,6 +31,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -56,6 +57,7 @@ from server.persistence import robot_identity as persisted_identity
 log = logging.getLogger(__name__)
 
 CONFIG_NAME = "config.json"
+KEPT_DIR = "checkpoints"  # --keep-checkpoints N,...: RUN_DIR/checkpoints/<N>.npz after N iterations of this run
 METRICS_NAME = "metrics.jsonl"
 SNAPSHOTS_NAME = "snapshots.json"
 HIST_EDGES = np.linspace(0.0, 1.0, 11)  # brain.metrics.failure_histogram's 10 bins over [0, 1]
@@ -245,6 +247,8 @@ class StopFlag:
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> StopFlag:
+        if threading.current_thread() is not threading.main_thread():
+            return self  # signals reach only the main thread (e.g. a Ray task's worker thread)
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old[sig] = signal.signal(sig, self._handle)
         return self
@@ -294,6 +298,22 @@ async def run_loop(robot: Any, agent: Agent, iterations: int, rec: RunRecorder, 
 
 
 # ----------------------------------------------------------------------------- the command
+def kept_checkpoint(run_dir: Path, done: int) -> Path:
+    """Where ``--keep-checkpoints`` puts the brain after ``done`` iterations of the run."""
+    return Path(run_dir) / KEPT_DIR / f"{done}.npz"
+
+
+def _iteration_list(text: str) -> list[int]:
+    """An argparse type: "0,500,1000" -> sorted distinct counts >= 0."""
+    try:
+        vals = sorted({int(v) for v in text.split(",") if v.strip()})
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected iteration counts like 500,1000, got {text!r}") from exc
+    if not vals or vals[0] < 0:
+        raise argparse.ArgumentTypeError(f"expected iteration counts >= 0, got {text!r}")
+    return vals
+
+
 def _positive(cast: type, what: str) -> Any:
     """An argparse type: a finite number > 0 of ``cast``, with a message naming ``what``."""
     def parse(text: str) -> Any:
@@ -333,6 +353,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--t-move", type=_seconds, default=1.0, metavar="S")
     p.add_argument("--t-rest", type=_seconds, default=1.0, metavar="S")
     p.add_argument("--checkpoint-every", type=int, default=200, metavar="N", help="0: only at the end")
+    p.add_argument("--keep-checkpoints", type=_iteration_list, default=None, metavar="N,N,...",
+                   help=f"also keep the brain after these iterations of this run in RUN_DIR/{KEPT_DIR}/N.npz "
+                        "(0: the starting brain); curiosom experiment evaluates them")
     p.add_argument("--no-plots", dest="plots", action="store_false", help="skip the PNG figures")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -428,6 +451,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             last.update(state=row["state"], g=row["g"], g3=row["g3"])
         write_checkpoint(ckpt, agent, robot_id, dict(last))
 
+    keep = set(args.keep_checkpoints or ())
+    if keep:
+        (out / KEPT_DIR).mkdir(exist_ok=True)
+        if 0 in keep:
+            write_checkpoint(kept_checkpoint(out, 0), agent, robot_id, {})
+
     from tqdm import tqdm
 
     bar = tqdm(total=args.iterations, unit="it", desc="train", disable=not args.progress,
@@ -435,6 +464,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     def on_iteration(row: dict[str, Any]) -> None:
         last.update(state=row["state"], g=row["g"], g3=row["g3"])
+        if row["iteration"] - start_it in keep:
+            write_checkpoint(kept_checkpoint(out, row["iteration"] - start_it), agent, robot_id, dict(last))
         bar.update(1)
         if row["iteration"] % 10 == 0 or row["iteration"] == start_it + 1:
             bar.set_postfix_str(f"visited {row['visited_states']}/{row['n_states']} "

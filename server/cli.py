@@ -16,7 +16,8 @@ COMMAND_MODULES = [
     "lab.train",  # curiosom train
     "lab.evaluate",  # curiosom evaluate
     "lab.unit",  # curiosom maze, curiosom manifold
-    "lab.bench",  # curiosom bench brain|sim
+    "lab.bench",  # curiosom bench brain|sim|experiment
+    "lab.experiment",  # curiosom experiment, curiosom report
     "hardware.calibrate",  # curiosom calibrate
 ]
 
