@@ -85,7 +85,7 @@ def _brain_cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: brain (one learning step) or sim (the whole loop)")
+    p = sub.add_parser("bench", help="benchmarks: brain (one learning step), sim (the whole loop) or experiment (cells)")
     bsub = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     b = bsub.add_parser("brain", help="cost of one full step with 18 direct dimensions")
     b.add_argument("--json", action="store_true")
@@ -98,3 +98,6 @@ def register(sub: argparse._SubParsersAction) -> None:
             raise
     else:
         bench_sim.register(bsub)
+    from lab.bench_experiment import register as register_experiment
+
+    register_experiment(bsub)

@@ -456,7 +456,18 @@ def store_cell(out: Path, payload: dict[str, Any]) -> dict[str, Any]:
     return res
 
 
+def _die_with_parent() -> None:
+    """Linux: have the kernel kill this cell's process when the driver dies (even by SIGKILL)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _fork_child(task: dict[str, Any], parent_brain: bytes | None, path: str) -> None:
+    _die_with_parent()
     payload = run_cell(task, parent_brain)
     with open(path + ".tmp", "wb") as f:
         pickle.dump(payload, f, protocol=pickle.HIGHEST_PROTOCOL)
@@ -640,7 +651,8 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
 
     stream = stream or sys.stdout
     stored = prepare_out(out, exp, resume)
-    cells = [Cell(s, seed) for s in exp.settings for seed in exp.seeds]
+    # Seed-major: a partly finished experiment has every setting for its first seeds.
+    cells = [Cell(s, seed) for seed in exp.seeds for s in exp.settings]
     todo = [c for c in cells if cell_status(out, c.setting.name, c.seed) != "ok"]
     out.mkdir(parents=True, exist_ok=True)
     run_info = {"command": command, "commit": git_commit(), "body_commit": git_commit("hardware/sim"),
@@ -806,8 +818,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     for d in args.dirs:
         if not (d / SPEC_NAME).is_file():
             raise CliError(f"{d} holds no experiment ({SPEC_NAME} missing)")
-    if args.out is not None and len(args.dirs) < 2:
-        raise CliError("--out is for comparing several experiments")
+    if args.out is None and len(args.dirs) > 1:
+        raise CliError("comparing several experiments needs --out DIR for the comparison report")
     for f in write_report(args.dirs, out=args.out):
         print(f)
     return 0
@@ -836,7 +848,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("report", help="rebuild an experiment's report, or compare several experiments",
                        description="Write DIR/report.md (+ PNGs, results.json) from the cells in DIR.")
     r.add_argument("dirs", nargs="+", type=Path, metavar="DIR")
-    r.add_argument("--out", type=Path, default=None, metavar="DIR", help="where a comparison report goes")
+    r.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="where the report goes (default DIR; required when comparing several)")
     r.set_defaults(func=cmd_report)
 
 

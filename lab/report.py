@@ -1,8 +1,601 @@
-"""Reports of ``curiosom experiment`` (DIR/report.md, PNGs, results.json)."""
+"""Reports of ``curiosom experiment``: DIR/report.md, its PNGs and DIR/results.json.
+
+Everything is computed from the cells' ``cell.json`` files (``lab.experiment``), so a report can
+be rebuilt at any time (``curiosom report DIR``), also from a partly finished experiment.
+
+Statistics (``lab.stats``): means over seeds with 95 % percentile-bootstrap intervals; the
+two-sided Mann-Whitney U test (exact for small samples) with Cliff's delta as the effect size.
+A direction "works" in the thesis's notation when its mean success over seeds is >= 0.5.
+"""
 from __future__ import annotations
 
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lab.evaluate import ROWS, SYMBOL, table_cells
+from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, effect_words, mann_whitney
+
+THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
+STATE_POINTS = (100, 500, 1000, 2000)
+THRESHOLD = 0.5
+ALPHA = 0.05
+TESTS = [key for key, *_ in ROWS]
+COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
+
+
+# ----------------------------------------------------------------------------- loading
+@dataclass
+class SettingData:
+    name: str
+    spec: dict[str, Any]
+    cells: list[dict[str, Any]] = field(default_factory=list)  # status ok, sorted by seed
+    bad: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def is_train(self) -> bool:
+        return self.spec.get("command", "train") == "train"
+
+    @property
+    def seeds(self) -> list[int]:
+        return [c["seed"] for c in self.cells]
+
+    def start(self) -> int:
+        return int(self.cells[0].get("start_iteration", 0)) if self.cells else 0
+
+
+def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[SettingData]]:
+    from lab.experiment import CELL_NAME, CELLS_DIR, SPEC_NAME
+
+    spec = json.loads((d / SPEC_NAME).read_text())
+    settings = []
+    for s in spec["settings"]:
+        sd = SettingData(prefix + s["name"], s)
+        for p in sorted((d / CELLS_DIR / s["name"]).glob(f"seed-*/{CELL_NAME}"), key=lambda p: int(p.parent.name[5:])):
+            res = json.loads(p.read_text())
+            if res["seed"] not in spec.get("seeds", []):
+                continue
+            (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
+        settings.append(sd)
+    return spec, settings
+
+
+def thesis_rows() -> dict[str, Any]:
+    return tomllib.loads(THESIS_ROWS.read_text())
+
+
+def thesis_row(rows: dict[str, Any], experiment: str, setting: str, iteration: int) -> tuple[dict[str, str], str] | None:
+    for t in rows.get("table", []):
+        pairs = list(zip(t["experiment"], t["setting"]))
+        if (experiment, setting) in pairs:
+            for r in t["rows"]:
+                if r["iteration"] == iteration:
+                    return r, t["source"]
+    return None
+
+
+# ----------------------------------------------------------------------------- numbers
+def fmt(v: float | None, nd: int = 2) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def visited_at(cell: dict[str, Any], done: int) -> int | None:
+    """Visited states after ``done`` iterations of the cell's own run (None if it is shorter)."""
+    curve = cell.get("curve") or {}
+    its = curve.get("iteration") or []
+    target = int(cell.get("start_iteration", 0)) + done
+    if not its or target > its[-1] or target < its[0]:
+        return None
+    return int(curve["visited_states"][target - its[0]])
+
+
+def state_points(sd: SettingData) -> list[int]:
+    n = int(sd.spec["iterations"])
+    pts = [p for p in STATE_POINTS if p <= n]
+    if n not in pts and (not pts or n > pts[-1]):
+        pts.append(n)
+    return pts
+
+
+def direction_rates(cell: dict[str, Any], point: int) -> dict[str, float | None]:
+    ev = (cell.get("evals") or {}).get(str(point))
+    if not ev:
+        return {}
+    return {k: v.get("rate") for k, v in ev["directions"].items()}
+
+
+def mean_goto(cell: dict[str, Any], point: int) -> float | None:
+    rates = [r for r in direction_rates(cell, point).values() if r is not None]
+    return float(np.mean(rates)) if rates else None
+
+
+def goto_table(sd: SettingData, point: int) -> dict[str, Any]:
+    """Per direction: mean over seeds, bootstrap 95 % interval, per-seed rates; and the notation."""
+    per_seed = [direction_rates(c, point) for c in sd.cells]
+    names: list[str] = []
+    for d in per_seed:
+        names += [n for n in d if n not in names]
+    dirs = {}
+    for n in names:
+        vals = [d.get(n) for d in per_seed]
+        ok = [v for v in vals if v is not None]
+        lo, hi = bootstrap_ci(ok)
+        dirs[n] = {"rate": float(np.mean(ok)) if ok else None, "ci": [lo, hi], "seeds": len(ok), "per_seed": vals}
+    trials = sorted({int(c["evals"][str(point)]["trials"]) for c in sd.cells if str(point) in (c.get("evals") or {})})
+    return {"directions": dirs, "table": table_cells(dirs, THRESHOLD), "trials": trials}
+
+
+def compare(a: list[float | None], b: list[float | None]) -> dict[str, Any]:
+    mw = mann_whitney(a, b)
+    delta = cliffs_delta(a, b)
+    xa = [v for v in a if v is not None]
+    xb = [v for v in b if v is not None]
+    return {"n": [len(xa), len(xb)], "median": [float(np.median(xa)) if xa else None, float(np.median(xb)) if xb else None],
+            "mean": [float(np.mean(xa)) if xa else None, float(np.mean(xb)) if xb else None],
+            "u": mw["u"], "p": mw["p"], "method": mw["method"], "cliffs_delta": delta, "effect": effect_words(delta)}
+
+
+def comparisons(settings: list[SettingData]) -> list[dict[str, Any]]:
+    out = []
+    train = [s for s in settings if s.is_train and s.cells]
+    for i, a in enumerate(train):
+        for b in train[i + 1:]:
+            fresh = not a.spec.get("continue") and not b.spec.get("continue")
+            metrics: list[tuple[str, list, list]] = []
+            if fresh:
+                for p in (100, 1000):
+                    va, vb = [visited_at(c, p) for c in a.cells], [visited_at(c, p) for c in b.cells]
+                    if any(v is not None for v in va) and any(v is not None for v in vb):
+                        metrics.append((f"states visited by iteration {p:,}", va, vb))
+            pa, pb = a.spec["eval_at"][-1], b.spec["eval_at"][-1]
+            metrics.append((f"mean go-to success (at {_label(a, pa)} / {_label(b, pb)})" if _label(a, pa) != _label(b, pb)
+                            else f"mean go-to success at {_label(a, pa)}",
+                            [mean_goto(c, pa) for c in a.cells], [mean_goto(c, pb) for c in b.cells]))
+            for name, va, vb in metrics:
+                out.append({"a": a.name, "b": b.name, "metric": name, **compare(va, vb)})
+    by_cmd: dict[tuple[str, str], list[SettingData]] = {}
+    for s in settings:
+        if not s.is_train:
+            for m in s.spec.get("compare", []):
+                by_cmd.setdefault((s.spec["command"], m), []).append(s)
+    for (_, m), group in by_cmd.items():
+        for i, a in enumerate(group):
+            for b in group[i + 1:]:
+                va = [c["unit"].get(m) for c in a.cells]
+                vb = [c["unit"].get(m) for c in b.cells]
+                out.append({"a": a.name, "b": b.name, "metric": m, **compare(va, vb)})
+    return out
+
+
+def _label(sd: SettingData, point: int) -> str:
+    start = sd.start()
+    return f"iteration {start + point:,}" if not start else f"iteration {start + point:,} ({point:,} after the start)"
+
+
+def verdict(c: dict[str, Any]) -> str:
+    if c["p"] is None:
+        return "no data"
+    if c["p"] >= ALPHA:
+        return f"the seeds do not separate {c['a']} and {c['b']}"
+    hi = c["a"] if (c["cliffs_delta"] or 0) > 0 else c["b"]
+    return f"{hi} higher ({c['effect']} effect)"
+
+
+# ----------------------------------------------------------------------------- plots
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(settings: list[SettingData], path: Path) -> bool:
+    train = [s for s in settings if s.is_train and s.cells]
+    if not train:
+        return False
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    keys = [("visited_states", "visited states"), ("visited_sa", "visited state-actions"),
+            ("mean_p_fail", "mean failure probability (eq. 3.9)")]
+    for k, sd in enumerate(train):
+        color = COLORS[k % len(COLORS)]
+        n = min(len(c["curve"]["iteration"]) for c in sd.cells)
+        x = np.asarray(sd.cells[0]["curve"]["iteration"][:n])
+        step = max(1, n // 600)
+        for ax, (key, _) in zip(axes, keys):
+            ys = np.asarray([c["curve"][key][:n] for c in sd.cells], dtype=float)[:, ::step]
+            xs = x[::step]
+            for y in ys:
+                ax.plot(xs, y, color=color, lw=0.4, alpha=0.35)
+            lo, hi = bootstrap_band(ys, n_boot=1000)
+            ax.fill_between(xs, lo, hi, color=color, alpha=0.25, lw=0)
+            ax.plot(xs, ys.mean(axis=0), color=color, lw=2, label=f"{sd.name} ({len(sd.cells)} seeds)")
+    for ax, (_, title) in zip(axes, keys):
+        ax.set_title(title)
+        ax.set_xlabel("iteration")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle("mean over seeds with its 95% bootstrap band; thin lines: single seeds", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return True
+
+
+def plot_p_fail(settings: list[SettingData], path: Path) -> bool:
+    """Thesis Figure 5.5: the distribution of failure probabilities at the evaluation points."""
+    train = [s for s in settings if s.is_train and s.cells]
+    if not train:
+        return False
+    plt = _plt()
+    cols = max(len(s.spec["eval_at"]) for s in train)
+    fig, axes = plt.subplots(len(train), cols, figsize=(3.0 * cols, 2.3 * len(train)), squeeze=False, sharey=True)
+    centres = np.arange(10) / 10 + 0.05
+    for r, sd in enumerate(train):
+        for c in range(cols):
+            ax = axes[r][c]
+            if c >= len(sd.spec["eval_at"]):
+                ax.axis("off")
+                continue
+            p = sd.spec["eval_at"][c]
+            hs = [np.asarray(cell["p_fail_hist"][str(p)], dtype=float) for cell in sd.cells
+                  if str(p) in (cell.get("p_fail_hist") or {})]
+            if not hs:
+                continue
+            share = np.asarray([h / h.sum() for h in hs])
+            ax.bar(centres, share.mean(axis=0), width=0.09, color=COLORS[r % len(COLORS)],
+                   yerr=share.std(axis=0), error_kw={"lw": 0.6})
+            ax.set_title(f"{sd.name}\n{_label(sd, p)}", fontsize=8)
+            ax.set_xlim(0, 1)
+            if r == len(train) - 1:
+                ax.set_xlabel("failure probability")
+        axes[r][0].set_ylabel("share of states")
+    fig.suptitle("Figure 5.5 over seeds: mean share of states per failure-probability bin (bars: sd over seeds)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=75)
+    plt.close(fig)
+    return True
+
+
+def plot_regain(sd: SettingData, path: Path) -> bool:
+    if not sd.cells or not sd.spec.get("regain"):
+        return False
+    plt = _plt()
+    pts = sd.spec["eval_at"]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for k, d in enumerate(sd.spec["regain"]):
+        ys = np.asarray([[direction_rates(c, p).get(d) if direction_rates(c, p).get(d) is not None else np.nan
+                          for p in pts] for c in sd.cells], dtype=float)
+        m = np.nanmean(ys, axis=0)
+        ax.plot(pts, m, "o-", color=COLORS[k % len(COLORS)], label=d)
+    ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":")
+    ax.set_xlabel("iterations after the arm was removed")
+    ax.set_ylabel("mean go-to success over seeds")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xscale("symlog", linthresh=50)
+    ax.set_xticks(pts)
+    ax.set_xticklabels([str(p) for p in pts])
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return True
+
+
+# ----------------------------------------------------------------------------- markdown
+def _md_table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def provenance(spec: dict[str, Any], settings: list[SettingData]) -> list[str]:
+    runs = spec.get("runs", [])
+    lines = ["## Provenance", ""]
+    rows = []
+    for i, r in enumerate(runs):
+        cmd = " ".join(r.get("command") or []) or "(called from Python)"
+        rows.append([str(i + 1), f"`{cmd}`", f"{r.get('commit') or '?'}", f"{r.get('body_commit') or '?'}",
+                     f"{r.get('backend')} × {r.get('jobs')}", str(r.get("cells_to_run", "?")),
+                     str(r.get("cells_reused", 0)), fmt(r.get("wall_s", float("nan")) / 60, 1) if "wall_s" in r else "unfinished"])
+    lines += _md_table(["run", "command", "commit", "hardware/sim commit", "backend × jobs", "cells to run",
+                        "of them reused", "wall time (min)"], rows)
+    machines = sorted({r.get("machine", "?") for r in runs})
+    wall = sum(r.get("wall_s", 0.0) for r in runs)
+    ok = sum(len(s.cells) for s in settings)
+    bad = sum(len(s.bad) for s in settings)
+    lines += ["", f"Machine: {'; '.join(machines)}. Total wall time {wall / 60:.1f} min. "
+              f"Cells: {ok} finished, {bad} failed or skipped.", ""]
+    return lines
+
+
+def eval_design(settings: list[SettingData]) -> list[str]:
+    rows = []
+    for sd in settings:
+        if not sd.is_train:
+            continue
+        pts = sd.spec["eval_at"]
+        tr = ", ".join(f"{p}: {sd.spec['trials'] if p == pts[-1] else min(sd.spec['trials'], sd.spec['trials_intermediate'])}"
+                       for p in pts)
+        rows.append([sd.name, f"{sd.spec['iterations']:,}" + (f" (continues {sd.spec['continue']})" if sd.spec.get("continue") else ""),
+                     tr, str(sd.spec.get("eval_max_steps") or "the brain's (30)"), sd.spec.get("note", "")])
+    if not rows:
+        return []
+    return ["## Settings and evaluation design", "",
+            "Go-to trials per test and seed at each evaluation point (iterations of the setting's own run). "
+            "The brain is frozen and every trial starts from a reset body on its back (docs/training.md); "
+            "fewer trials at the earlier points, so their intervals are wider.", "",
+            *_md_table(["setting", "iterations", "trials at point", "go-to step limit", "note"], rows), ""]
+
+
+def timing(settings: list[SettingData]) -> list[str]:
+    rows = []
+    for sd in settings:
+        if not sd.cells:
+            continue
+        t = [c.get("times", {}) for c in sd.cells]
+        cell_s = np.mean([x.get("cell_s", 0.0) for x in t])
+        tr = np.mean([x.get("train_s", 0.0) for x in t])
+        ev = np.mean([x.get("eval_s", 0.0) for x in t])
+        mj = np.sum([x.get("mj_step_s", 0.0) for x in t]) / max(1e-9, np.sum([x.get("cell_s", 0.0) for x in t]))
+        moves = np.mean([sum(e.get("moves", 0) for e in (c.get("evals") or {}).values()) for c in sd.cells])
+        rows.append([sd.name, fmt(cell_s, 1), fmt(tr, 1), fmt(ev, 1), f"{100 * mj:.0f} %",
+                     f"{sd.spec['iterations']:,}" if sd.is_train else "–", f"{moves:,.0f}" if sd.is_train else "–"])
+    return ["## Where the time goes", "",
+            "Per cell, mean over the finished cells (seconds of wall time in the cell's process; "
+            "mj_step share measured by timing every `mujoco.mj_step` call). A training iteration and "
+            "an evaluation move each cost one move and one rest of the body.", "",
+            *_md_table(["setting", "cell (s)", "train (s)", "evaluate (s)", "in mj_step", "training iterations",
+                        "evaluation moves"], rows), ""]
+
+
+def states_section(settings: list[SettingData], rows_data: dict[str, Any], results: dict[str, Any]) -> list[str]:
+    train = [s for s in settings if s.is_train and s.cells]
+    if not train:
+        return []
+    lines = ["## States visited", "",
+             "Visited states after n iterations of the setting's own run (`visited_states` of metrics.jsonl): "
+             "mean ± sd over seeds, then every seed's value.", ""]
+    rows = []
+    statements = rows_data.get("statement", [])
+    st_rows = []
+    for sd in train:
+        n_states = sd.cells[0].get("n_states")
+        res = results.setdefault(sd.name, {})
+        res["states"] = {}
+        for p in state_points(sd):
+            vals = [visited_at(c, p) for c in sd.cells]
+            ok = [v for v in vals if v is not None]
+            if not ok:
+                continue
+            res["states"][str(p)] = vals
+            rows.append([sd.name, f"{p:,}", f"{np.mean(ok):.1f} ± {np.std(ok, ddof=1) if len(ok) > 1 else 0:.1f} / {n_states}",
+                         " ".join(str(v) for v in vals)])
+        grid = (sd.spec.get("options") or {}).get("grid")
+        for st in statements:
+            if "iteration" not in st or sd.spec.get("continue") or (grid or "5x5") not in st.get("grids", []):
+                continue
+            vals = [visited_at(c, st["iteration"]) for c in sd.cells]
+            ok = [v for v in vals if v is not None]
+            if not ok:
+                continue
+            if "max_missing" in st:
+                need = n_states - st["max_missing"]
+                hits = sum(v >= need for v in ok)
+                rule = f"≥ {need} of {n_states}"
+            else:
+                lim = st["min_fraction"] * n_states
+                hits = sum((v > lim) if st.get("strict") else (v >= lim) for v in ok)
+                rule = f"{'>' if st.get('strict') else '≥'} {lim:g} of {n_states}"
+            res.setdefault("statements", {})[st["id"]] = {"hits": hits, "seeds": len(ok)}
+            st_rows.append([sd.name, f"“{st['text']}” ({st['source']})", f"{rule} by iteration {st['iteration']:,}",
+                            f"{hits} of {len(ok)} seeds"])
+    lines += _md_table(["setting", "iteration", "mean ± sd", "per seed"], rows)
+    if st_rows:
+        lines += ["", "The thesis's statements, checked seed by seed:", ""]
+        lines += _md_table(["setting", "thesis", "test", "seeds meeting it"], st_rows)
+    return lines + [""]
+
+
+def _ci(d: dict[str, Any] | None) -> str:
+    if not d or d.get("rate") is None:
+        return "–"
+    lo, hi = d["ci"]
+    return f"{d['rate']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def goto_section(exp_name: str, settings: list[SettingData], rows_data: dict[str, Any],
+                 results: dict[str, Any]) -> list[str]:
+    train = [s for s in settings if s.is_train and s.cells]
+    if not train:
+        return []
+    lines = ["## Go-to tests", "",
+             "Success rate per direction: mean over seeds with its 95 % bootstrap interval (over seeds), "
+             "judged by the simulator's ground truth. The notation column applies the thesis's rule "
+             f"(section 5.3.3) to the mean: a direction works at a mean success of at least {THRESHOLD}; "
+             "“yes” both ways, → only back → X, ← only X → back, – neither. The thesis's own row "
+             "(one run on the real robot) is beside it where the thesis has one.", ""]
+    for sd in train:
+        res = results.setdefault(sd.name, {})
+        res["goto"] = {}
+        for p in sd.spec["eval_at"]:
+            g = goto_table(sd, p)
+            if not g["directions"]:
+                continue
+            res["goto"][str(p)] = g
+            absolute = sd.start() + p
+            th = thesis_row(rows_data, exp_name, sd.spec["name"], absolute)
+            trials = "/".join(str(t) for t in g["trials"])
+            lines += [f"### {sd.name} at {_label(sd, p)} ({len(sd.cells)} seeds × {trials} trials per test)", ""]
+            rows = []
+            for key, label, a, b in ROWS:
+                if key not in g["table"]:
+                    continue
+                dirs = g["directions"]
+                thesis = th[0].get(key, "") if th else ""
+                rows.append([label, SYMBOL[g["table"][key]], _ci(dirs.get(a)), _ci(dirs.get(b)) if b else "",
+                             _thesis_symbol(thesis)])
+            lines += _md_table(["test", "notation (mean ≥ 0.5)", "a → b (cw)", "b → a (ccw)",
+                                f"thesis ({th[1]})" if th else "thesis"], rows)
+            mg = [mean_goto(c, p) for c in sd.cells]
+            ok = [v for v in mg if v is not None]
+            if ok:
+                lo, hi = bootstrap_ci(ok)
+                lines += ["", f"Mean over the directions: {np.mean(ok):.2f} [{lo:.2f}, {hi:.2f}]; per seed: "
+                          + " ".join(fmt(v) for v in mg)]
+            lines.append("")
+    return lines
+
+
+def _thesis_symbol(text: str) -> str:
+    if not text:
+        return ""
+    head, _, rest = text.partition(" ")
+    return SYMBOL.get(head, head) + (f" {rest}" if rest else "")
+
+
+def regain_section(settings: list[SettingData], rows_data: dict[str, Any], results: dict[str, Any],
+                   out: Path) -> list[str]:
+    lines: list[str] = []
+    for sd in settings:
+        if not sd.cells or not sd.spec.get("regain"):
+            continue
+        pts = sd.spec["eval_at"]
+        png = f"regain-{_slug(sd.name)}.png"
+        has_png = plot_regain(sd, out / png)
+        lines += [f"## Regain after the loss ({sd.name})", "",
+                  "Mean go-to success over seeds at each number of iterations after the arm was removed "
+                  "(95 % bootstrap interval over seeds).", ""]
+        if has_png:
+            lines += [f"![regain]({png})", ""]
+        rows = []
+        res = results.setdefault(sd.name, {}).setdefault("regain", {})
+        for d in sd.spec["regain"]:
+            cells_ = []
+            for p in pts:
+                vals = [direction_rates(c, p).get(d) for c in sd.cells]
+                ok = [v for v in vals if v is not None]
+                lo, hi = bootstrap_ci(ok)
+                cells_.append(f"{np.mean(ok):.2f} [{lo:.2f}, {hi:.2f}]" if ok else "–")
+            firsts = []
+            for c in sd.cells:
+                first = next((p for p in pts if (direction_rates(c, p).get(d) or 0) >= THRESHOLD), None)
+                firsts.append(first)
+            res[d] = {"first_at_threshold": firsts}
+            within = [f for f in firsts if f is not None and f <= 100]
+            rows.append([d, *cells_, " ".join("never" if f is None else str(f) for f in firsts),
+                         f"{len(within)} of {len(firsts)}"])
+        lines += _md_table(["direction", *[str(p) for p in pts], f"per seed: first point ≥ {THRESHOLD}",
+                            "seeds within 100"], rows)
+        for st in rows_data.get("statement", []):
+            if "regain_within" in st:
+                lines += ["", f"Thesis ({st['source']}): “{st['text']}”. The last column counts the seeds whose "
+                          f"direction reached a success of {THRESHOLD} within {st['regain_within']} iterations."]
+        lines.append("")
+    return lines
+
+
+def unit_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    unit = [s for s in settings if not s.is_train and s.cells]
+    if not unit:
+        return []
+    lines = ["## Results", ""]
+    for sd in unit:
+        keys = [k for k, v in sd.cells[0]["unit"].items() if isinstance(v, (int, float)) and not isinstance(v, bool)
+                and k not in ("seed", "iterations", "size")]
+        rows = []
+        res = results.setdefault(sd.name, {}).setdefault("unit", {})
+        for k in keys:
+            vals = [c["unit"].get(k) for c in sd.cells]
+            ok = [v for v in vals if v is not None]
+            res[k] = vals
+            lo, hi = bootstrap_ci(ok)
+            rows.append([k, f"{np.mean(ok):.3g} [{lo:.3g}, {hi:.3g}]" if ok else "–", " ".join(f"{v:.3g}" for v in ok)])
+        lines += [f"### {sd.name} ({len(sd.cells)} seeds, {sd.spec['iterations']:,} iterations)", ""]
+        lines += _md_table(["measure", "mean [95 % interval]", "per seed"], rows) + [""]
+    return lines
+
+
+def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
+    if not comps:
+        return []
+    rows = [[c["a"], c["b"], c["metric"], f"{fmt(c['mean'][0])} / {fmt(c['mean'][1])}",
+             f"{fmt(c['p'], 3)} ({c['method']})", fmt(c["cliffs_delta"]), verdict(c)] for c in comps]
+    return ["## Comparisons between settings", "",
+            f"Two-sided Mann–Whitney U test over seeds (exact when n₁·n₂ ≤ 400, ties by mid-ranks), effect size "
+            f"Cliff's δ = P(a > b) − P(a < b). “The seeds do not separate” means p ≥ {ALPHA}: with this many "
+            "seeds the difference cannot be told from chance; it is not evidence that the settings are equal.", "",
+            *_md_table(["a", "b", "measure", "mean a / b", "p", "Cliff's δ", "reading"], rows), ""]
+
+
+def failed_section(settings: list[SettingData]) -> list[str]:
+    bad = [(s.name, c) for s in settings for c in s.bad]
+    if not bad:
+        return []
+    rows = [[n, str(c["seed"]), c.get("status", "?"), (c.get("error") or "").replace("|", "/")] for n, c in bad]
+    return ["## Cells that failed", "", "They are left out of every number below; `--resume` runs them again.", "",
+            *_md_table(["setting", "seed", "status", "error"], rows), ""]
+
+
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() else "-" for ch in name)
+
+
+def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
+    rows_data = thesis_rows()
+    loaded = [load_experiment(d, prefix=(f"{json.loads((d / 'experiment.json').read_text())['name']}:" if len(dirs) > 1 else ""))
+              for d in dirs]
+    settings = [s for _, ss in loaded for s in ss]
+    spec = loaded[0][0]
+    exp_name = spec["name"] if len(dirs) == 1 else "+".join(sp["name"] for sp, _ in loaded)
+    title = spec.get("title") or spec["name"] if len(dirs) == 1 else f"Comparison of {', '.join(sp['name'] for sp, _ in loaded)}"
+    results: dict[str, Any] = {}
+    lines = [f"# {title}", ""]
+    if len(dirs) == 1:
+        lines += [f"{spec.get('description', '')} Thesis section {spec.get('section', '?')}. "
+                  f"Seeds: {', '.join(str(s) for s in spec.get('seeds', []))}.", "",
+                  f"Rebuild with `curiosom report {dirs[0]}`.", ""]
+    for sp, _ in loaded:
+        lines += ([f"### {sp['name']}", ""] if len(dirs) > 1 else []) + provenance(sp, [s for s in settings])
+    lines += failed_section(settings)
+    lines += eval_design(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    if plot_curves(settings, out / "curves.png"):
+        lines += ["## Curves", "", "![curves](curves.png)", ""]
+    if plot_p_fail(settings, out / "p_fail.png"):
+        lines += ["## Failure probabilities at the evaluation points (Figure 5.5)", "", "![p_fail](p_fail.png)", ""]
+    lines += states_section(settings, rows_data, results)
+    lines += goto_section(exp_name if len(dirs) == 1 else "", settings, rows_data, results)
+    lines += regain_section(settings, rows_data, results, out)
+    lines += unit_section(settings, results)
+    comps = comparisons(settings)
+    lines += comparison_section(comps)
+    lines += timing(settings)
+    data = {"experiment": exp_name, "specs": [sp for sp, _ in loaded], "settings": results, "comparisons": comps,
+            "cells": {s.name: {"ok": s.seeds, "failed": [c["seed"] for c in s.bad]} for s in settings}}
+    return "\n".join(lines).rstrip() + "\n", data
 
 
 def write_report(dirs: list[Path], out: Path | None = None) -> list[Path]:
-    return [Path(dirs[0]) / "report.md"]
+    """Write report.md, the PNGs and results.json into ``out`` (default the experiment's DIR)."""
+    dirs = [Path(d) for d in dirs]
+    out = Path(out) if out is not None else dirs[0]
+    text, data = build_report(dirs, out)
+    (out / "report.md").write_text(text)
+    (out / "results.json").write_text(json.dumps(data, indent=1, default=_json_default))
+    return [out / "report.md", out / "results.json"]
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    raise TypeError(type(o))

@@ -1,0 +1,286 @@
+"""curiosom experiment / report: real MuJoCo cells in forked processes, real local Ray, real files.
+
+Sizes are tiny (a few iterations, one go-to step per trial) so the whole module stays fast; the
+numbers are not the point here, their bookkeeping is.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lab.experiment as ex
+from lab.experiment import builtin_names, load_spec, run_experiment, scaled
+from server.cli import main as cli_main
+from server.persistence import read_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TINY = """
+name = "tiny"
+seeds = "0-1"
+trials = 1
+trials_intermediate = 1
+eval_max_steps = 1
+
+[[setting]]
+name = "ref"
+grid = "5x5"
+iterations = 8
+eval_at = [4, 8]
+
+[[setting]]
+name = "pt"
+continue = "ref"
+remove-arm = "left"
+iterations = 4
+eval_at = [0, 4]
+regain = ["back->left"]
+"""
+
+
+def _toml(tmp: Path, text: str = TINY, name: str = "tiny.toml") -> Path:
+    p = tmp / name
+    p.write_text(text)
+    return p
+
+
+def _run(spec_file: Path, out: Path, **kw) -> dict:
+    exp = load_spec(str(spec_file))
+    return run_experiment(exp, out, progress=False, **kw)
+
+
+def _numbers(out: Path) -> dict:
+    """Everything a cell computed, without wall times, hosts and temporary paths."""
+    got = {}
+    for cell in sorted(out.glob("cells/*/seed-*")):
+        res = json.loads((cell / "cell.json").read_text())
+        assert res["status"] == "ok", res.get("error")
+        for k in ("times", "host", "pid"):
+            res.pop(k, None)
+        for k in ("seconds", "iterations_per_s"):
+            res.get("summary", {}).pop(k, None)
+        for ev in res.get("evals", {}).values():
+            ev.pop("seconds"), ev.pop("mj_step_s")
+        arrays = {}
+        for ck in sorted(cell.glob("checkpoints/*.npz")) + [cell / "brain.npz"]:
+            _, arr = read_checkpoint(ck)
+            arrays[str(ck.relative_to(cell))] = {k: np.asarray(v).tolist() for k, v in arr.items()}
+        got[str(cell.relative_to(out))] = {
+            "result": res, "arrays": arrays,
+            "files": {f.name: f.read_bytes() for f in sorted(cell.glob("*.json*")) if f.name.startswith(("metrics", "snapshots", "eval-"))}}
+    return got
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
+    tmp = tmp_path_factory.mktemp("exp")
+    spec = _toml(tmp)
+    out = tmp / "jobs2"
+    res = _run(spec, out, jobs=2)
+    assert res["failed"] == []
+    return spec, out
+
+
+# ----------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("argv,needle", [
+    (["experiment", "nosuch", "--out", "{out}"], "unknown experiment 'nosuch'"),
+    (["experiment", "exp2", "--seeds", "5-2", "--out", "{out}"], "bad seed range '5-2'"),
+    (["experiment", "exp2", "--seeds", "x", "--out", "{out}"], "bad seed range"),
+    (["experiment", "exp2", "--jobs", "0", "--out", "{out}"], "--jobs must be >= 1"),
+    (["experiment", "{bad_toml}", "--out", "{out}"], "malformed TOML"),
+    (["experiment", "{bad_option}", "--out", "{out}"], "unrecognized arguments: --no-such-flag"),
+    (["experiment", "{bad_choice}", "--out", "{out}"], "setting a: argument --chooser: invalid choice"),
+    (["experiment", "{bad_grid}", "--out", "{out}"], "setting g:"),
+    (["experiment", "{owned}", "--out", "{out}"], "set by the runner"),
+    (["experiment", "{bad_continue}", "--out", "{out}"], "continues 'later'"),
+    (["experiment", "exp2"], "--out DIR is required"),
+    (["report", "{out}"], "holds no experiment"),
+])
+def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv, needle):
+    files = {
+        "bad_toml": _toml(tmp_path, "name = [", "bad.toml"),
+        "bad_option": _toml(tmp_path, '[[setting]]\nname = "a"\nno-such-flag = true\n', "opt.toml"),
+        "bad_choice": _toml(tmp_path, '[[setting]]\nname = "a"\nchooser = "greedy"\n', "choice.toml"),
+        "bad_grid": _toml(tmp_path, '[[setting]]\nname = "g"\ngrid = "5y5"\n', "grid.toml"),
+        "owned": _toml(tmp_path, '[[setting]]\nname = "o"\nseed = 3\n', "owned.toml"),
+        "bad_continue": _toml(tmp_path, '[[setting]]\nname = "c"\ncontinue = "later"\n', "cont.toml"),
+    }
+    out = tmp_path / "out"
+    args = [a.format(out=out, **files) for a in argv]
+    assert cli_main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("curiosom: error: ") and needle in err[0], err
+    assert not out.exists()
+
+
+def test_out_holding_another_experiment_is_refused(tiny_run, tmp_path, capsys):
+    _, out = tiny_run
+    before = sorted(p.name for p in out.iterdir())
+    other = _toml(tmp_path, TINY.replace('name = "tiny"', 'name = "other"'), "other.toml")
+    assert cli_main(["experiment", str(other), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds a different experiment" in err and len(err.strip().splitlines()) == 1
+    assert cli_main(["experiment", str(tiny_run[0]), "--out", str(out)]) == 2
+    assert "add --resume" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == before
+
+
+def test_list_names_every_builtin(capsys):
+    assert cli_main(["experiment", "--list"]) == 0
+    text = capsys.readouterr().out
+    for name in ("exp1", "exp2", "exp3", "exp4", "exp5", "unit"):
+        assert name in builtin_names()
+        assert text.count(f"{name} ") >= 1
+
+
+def test_every_builtin_is_a_toml_file_whose_bodies_build():
+    for name in builtin_names():
+        exp = load_spec(name)
+        assert Path(exp.source).suffix == ".toml"
+        ex.check_bodies(exp)  # grid, model, r_a of every fresh setting build a real body and brain
+    exp3 = load_spec("exp3")
+    assert exp3.setting("PT").continue_from == "reference"
+    assert exp3.setting("PT").eval_at == [0, 50, 100, 200, 400, 1000]
+    assert load_spec("exp2").setting("AC+NGB").argv()[-1] == "--no-generalize"
+
+
+# ----------------------------------------------------------------------------- cells
+def test_cells_are_what_curiosom_train_writes_byte_for_byte(tiny_run, tmp_path):
+    _, out = tiny_run
+    ref = tmp_path / "ref"
+    assert cli_main(["train", "--fast", "--no-progress", "--no-plots", "--grid", "5x5", "--seed", "1",
+                     "--iterations", "8", "--out", str(ref)]) == 0
+    cell = out / "cells/ref/seed-1"
+    assert (cell / "metrics.jsonl").read_bytes() == (ref / "metrics.jsonl").read_bytes()
+    assert (cell / "snapshots.json").read_bytes() == (ref / "snapshots.json").read_bytes()
+    # the continued cell: train --brain on the reference cell's final brain, with the arm removed
+    pt = tmp_path / "pt"
+    assert cli_main(["train", "--fast", "--no-progress", "--no-plots", "--remove-arm", "left", "--seed", "1",
+                     "--iterations", "4", "--brain", str(cell / "brain.npz"), "--out", str(pt)]) == 0
+    assert (out / "cells/pt/seed-1/metrics.jsonl").read_bytes() == (pt / "metrics.jsonl").read_bytes()
+
+
+def test_report_has_every_part(tiny_run):
+    _, out = tiny_run
+    assert cli_main(["report", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    for part in ("## Provenance", "hardware/sim commit", "## Curves", "(Figure 5.5)", "## States visited",
+                 "## Go-to tests", "### ref at iteration 8", "## Regain after the loss (pt)",
+                 "## Comparisons between settings", "Mann–Whitney", "## Where the time goes"):
+        assert part in text, part
+    for png in ("curves.png", "p_fail.png", "regain-pt.png"):
+        assert (out / png).stat().st_size > 1000
+    data = json.loads((out / "results.json").read_text())
+    assert data["settings"]["ref"]["states"]["8"] == [
+        json.loads((out / f"cells/ref/seed-{s}/metrics.jsonl").read_text().splitlines()[7])["visited_states"]
+        for s in (0, 1)]
+
+
+def test_results_do_not_depend_on_jobs_or_order(tiny_run, tmp_path):
+    spec, out2 = tiny_run
+    out1 = tmp_path / "jobs1"
+    _run(spec, out1, jobs=1)
+    assert _numbers(out1) == _numbers(out2)
+
+
+@pytest.mark.slow
+def test_ray_backend_on_a_real_local_ray_gives_the_same_numbers(tiny_run, tmp_path):
+    pytest.importorskip("ray")
+    spec, out2 = tiny_run
+    out = tmp_path / "ray"
+    res = _run(spec, out, jobs=2, backend="ray")
+    assert res["failed"] == []
+    assert _numbers(out) == _numbers(out2)
+    import ray
+
+    assert not ray.is_initialized()  # the runner shut down the Ray it started
+
+
+def test_resume_after_a_kill_never_reruns_a_finished_cell(tiny_run, tmp_path):
+    spec, out2 = tiny_run
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "experiment", str(spec), "--out", str(out),
+                             "--jobs", "1", "--no-progress"], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    first = out / "cells/ref/seed-0/cell.json"
+    deadline = time.monotonic() + 240
+    while not first.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert first.exists()
+    os.kill(proc.pid, signal.SIGKILL)  # no clean-up at all
+    proc.wait(timeout=30)
+    stamp = first.stat().st_mtime_ns
+    done_before = sorted(str(p.relative_to(out)) for p in out.glob("cells/*/*/cell.json"))
+    assert len(done_before) < 4
+    res = _run(spec, out, jobs=1, resume=True)
+    assert res["cells"] == 4 - len(done_before) and res["failed"] == []
+    assert first.stat().st_mtime_ns == stamp
+    assert _numbers(out) == _numbers(out2)
+
+
+def test_a_bad_cell_is_reported_and_the_others_finish(tmp_path, monkeypatch):
+    spec = _toml(tmp_path, TINY.replace('seeds = "0-1"', 'seeds = "0-2"'))
+    real = ex._train_cell
+
+    def flaky(task, *a, **kw):
+        if task["setting"] == "ref" and task["seed"] == 1:
+            raise FloatingPointError("diverged on purpose")
+        if task["setting"] == "ref" and task["seed"] == 2:
+            os._exit(7)  # the process dies without a word
+        return real(task, *a, **kw)
+
+    monkeypatch.setattr(ex, "_train_cell", flaky)  # inherited by the forked cells
+    out = tmp_path / "out"
+    res = _run(spec, out, jobs=2)
+    assert sorted(res["failed"]) == ["pt seed 1", "pt seed 2", "ref seed 1", "ref seed 2"]
+    assert ex.cell_status(out, "ref", 0) == "ok" and ex.cell_status(out, "pt", 0) == "ok"
+    bad = json.loads((out / "cells/ref/seed-2/cell.json").read_text())
+    assert "exit code 7" in bad["error"]
+    from lab.report import write_report
+
+    text = write_report([out])[0].read_text()
+    assert "## Cells that failed" in text and "diverged on purpose" in text and "continues ref seed 1" in text
+
+
+def test_reuse_copies_cells_with_the_same_work_only(tiny_run, tmp_path):
+    _, out2 = tiny_run
+    spec = _toml(tmp_path, TINY.replace('name = "tiny"', 'name = "again"'), "again.toml")
+    out = tmp_path / "reused"
+    exp = load_spec(str(spec))
+    res = run_experiment(exp, out, progress=False, reuse=[out2])
+    assert res["cells"] == 0  # every cell had the same work in out2
+    a, b = _numbers(out), _numbers(out2)
+    for k in b:
+        assert a[k]["files"] == b[k]["files"] and a[k]["arrays"] == b[k]["arrays"]
+    changed = _toml(tmp_path, TINY.replace('name = "tiny"', 'name = "x"').replace("iterations = 8", "iterations = 6")
+                    .replace("eval_at = [4, 8]", "eval_at = [3, 6]"), "x.toml")
+    exp = scaled(load_spec(str(changed)), None, None)
+    found = ex.find_reusable([out2])
+    assert not any(json.dumps(ex.cell_task(exp, s, 0)["work"], sort_keys=True) in found for s in exp.settings)
+
+
+@pytest.mark.slow
+def test_every_builtin_runs_at_a_tiny_size(tmp_path):
+    for name in builtin_names():
+        exp = scaled(load_spec(name), 3 if name != "unit" else 50, 1)
+        exp.seeds = [0]
+        for s in exp.settings:
+            s.eval_max_steps = 1
+            s.eval_at = s.eval_at[-1:] if not s.regain else s.eval_at
+        out = tmp_path / name
+        res = run_experiment(exp, out, jobs=2, progress=False)
+        assert res["failed"] == [], (name, res)
+        from lab.report import write_report
+
+        text = write_report([out])[0].read_text()
+        assert ("## Go-to tests" in text) == (name != "unit")
+        assert ("## Results" in text) == (name == "unit")

@@ -1,0 +1,70 @@
+"""lab.stats: the small-sample statistics of the experiment reports, against brute force."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from lab.stats import bootstrap_ci, cliffs_delta, mann_whitney, rankdata, wilson
+
+
+def brute_force_p(x: list[float], y: list[float]) -> float:
+    """Two-sided p of the rank sum over every split of the pooled values (the definition)."""
+    pooled = np.array(x + y, dtype=float)
+    ranks = rankdata(pooled)
+    n1 = len(x)
+    mean_w = n1 * (len(pooled) + 1) / 2
+    obs = abs(ranks[:n1].sum() - mean_w)
+    sums = [abs(ranks[list(c)].sum() - mean_w) for c in itertools.combinations(range(len(pooled)), n1)]
+    return sum(s >= obs - 1e-9 for s in sums) / len(sums)
+
+
+def test_separated_samples_give_the_textbook_exact_p():
+    r = mann_whitney([1, 2, 3], [4, 5, 6])
+    assert r["u"] == 0 and r["method"] == "exact"
+    assert r["p"] == pytest.approx(0.1)  # 2 of the C(6,3) = 20 splits are as extreme
+    assert cliffs_delta([1, 2, 3], [4, 5, 6]) == -1.0
+
+
+@pytest.mark.parametrize("x,y", [
+    ([3, 3, 5, 7, 7, 7], [1, 3, 3, 4, 7]),          # ties across the samples
+    ([0.2, 0.4, 0.4, 0.6], [0.1, 0.4, 0.9, 0.95, 0.3]),
+    ([18, 19, 19, 21, 22, 20, 17], [19, 21, 23, 23, 24, 22]),
+])
+def test_exact_p_matches_enumeration_with_ties(x, y):
+    assert mann_whitney(x, y)["p"] == pytest.approx(brute_force_p(x, y), abs=1e-12)
+
+
+def test_identical_samples_are_not_separated_and_none_is_dropped():
+    assert mann_whitney([4, 4, 4], [4, 4])["p"] == 1.0
+    r = mann_whitney([1, None, 2], [3, 4])
+    assert r["n1"] == 2 and r["n2"] == 2
+    assert mann_whitney([], [1])["p"] is None
+
+
+def test_large_samples_use_the_normal_approximation_close_to_exact():
+    rng = np.random.default_rng(1)
+    x, y = list(rng.normal(0, 1, 30)), list(rng.normal(0.8, 1, 30))
+    r = mann_whitney(x, y)
+    assert r["method"] == "normal"
+    assert 0 < r["p"] < 0.05
+
+
+def test_cliffs_delta_counts_pairs():
+    # pairs (a, b): 2>1, 2=2, 2<3, 5>1, 5>2, 5>3 -> (4 - 1) / 6
+    assert cliffs_delta([2, 5], [1, 2, 3]) == pytest.approx(3 / 6)
+
+
+def test_bootstrap_interval_is_reproducible_and_covers_the_mean():
+    v = [0.1, 0.5, 0.4, 0.9, 0.3, 0.6]
+    lo, hi = bootstrap_ci(v)
+    assert (lo, hi) == bootstrap_ci(v)
+    assert lo < np.mean(v) < hi
+    assert bootstrap_ci([0.5]) == (0.5, 0.5)
+
+
+def test_wilson_interval():
+    lo, hi = wilson(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-3) and hi == pytest.approx(0.7634, abs=1e-3)
+    assert wilson(0, 0) == (0.0, 1.0)
