@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from brain import Agent
+from core.iteration import act, observe
 from hardware.errors import BadConfigError
 from hardware.postures import NAMED_TILTS
 from hardware.sim.bioloid import SERVO_NAMES as BIOLOID_NAMES
@@ -105,13 +106,11 @@ class Session:
         seen = [start_posture]
         moves = 0
         while not (res.goto and res.goto.get("done")):
-            await self.robot.move(res.x_target, self.t_move)
-            await self.robot.hold()
-            await self.robot.rest(self.t_rest)
-            self.obs = await self.robot.observe()
+            await act(self.robot, res.x_target, self.t_move, self.t_rest)
+            self.obs, g = await observe(self.robot, self.agent.space)
             seen.append(str(self.obs.extra["posture"]))
             moves += 1
-            res = self.agent.step(self.obs.x, self._g())
+            res = self.agent.step(self.obs.x, g)
         if self.agent.goto_state is not None:  # defensive: never leave a go-to running
             self.agent.stop_goto()
         final = str(self.obs.extra["posture"])

@@ -1,11 +1,12 @@
 """``curiosom train``: the learning loop of thesis section 3.2.6, headless, in the simulator.
 
 One iteration is: observe -> g = space.global_from_sensors(tilt, g3) -> agent.step(x, g)
--> robot.move(x_target, t_move) -> robot.hold() -> robot.rest(t_rest), the same order as
-the daemon (``server.runtime``), so N iterations are N observations with N - 1 moves between.
+-> robot.move(x_target, t_move) -> robot.hold() -> robot.rest(t_rest), with the robot's half
+in ``core.iteration``, shared with the daemon (``server.runtime``), so N iterations are N
+observations with N - 1 moves between.
 
 RUN_DIR receives:
-- ``brain.npz`` (+ ``.prev``): the checkpoint in the daemon's format (``server.persistence``),
+- ``brain.npz`` (+ ``.prev``): the checkpoint in the brain's file format (``core.checkpoint``),
   so ``curiosom run --brain RUN_DIR/brain.npz`` and ``curiosom evaluate RUN_DIR`` read it;
   written every ``--checkpoint-every`` iterations, at the end and on Ctrl-C / SIGTERM.
 - ``config.json``: how the run was made (agent config, body, seed, timings, body commit).
@@ -43,8 +44,7 @@ import numpy as np
 
 from brain import Agent, AgentConfig, GridSpec
 from hardware.errors import BadConfigError
-from server.cli import CliError
-from server.persistence import (
+from core.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
     atomic_write,
@@ -52,7 +52,9 @@ from server.persistence import (
     encode_checkpoint,
     read_checkpoint,
 )
-from server.persistence import robot_identity as persisted_identity
+from core.checkpoint import robot_identity as persisted_identity
+from core.iteration import act, observe
+from server.cli import CliError
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +102,7 @@ def body_commit() -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- checkpoints
 def write_checkpoint(path: Path, agent: Agent, robot_id: dict[str, Any], last: dict[str, Any]) -> None:
-    """The daemon's checkpoint layout (server.persistence), so both read each other's files."""
+    """The daemon's checkpoint layout (core.checkpoint), so both read each other's files."""
     agent_header, arrays = agent.to_state()
     header = checkpoint_header(agent_header, iteration=agent.iteration, grid=agent.config.grid,
                                robot=robot_id, last=last)
@@ -277,12 +279,9 @@ async def run_loop(robot: Any, agent: Agent, iterations: int, rec: RunRecorder, 
     attempt_mode = "learn"
     try:
         while done < iterations and not stop:
-            if x_target is not None:  # steps 8-11
-                await robot.move(x_target, t_move)
-                await robot.hold()
-                await robot.rest(t_rest)
-            obs = await robot.observe()  # step 1
-            g = agent.space.global_from_sensors(obs.tilt, obs.g3)
+            if x_target is not None:
+                await act(robot, x_target, t_move, t_rest)  # steps 8-11
+            obs, g = await observe(robot, agent.space)  # step 1
             res = agent.step(obs.x, g)  # steps 2-7
             x_target = res.x_target
             row = rec.record(res, attempt_mode, obs, g, robot.health())

@@ -17,7 +17,6 @@ is lost.
 """
 from __future__ import annotations
 
-import io
 import json
 import logging
 import os
@@ -32,143 +31,31 @@ from typing import Any
 
 import numpy as np
 
+from core.checkpoint import (  # noqa: F401 - the file format lives below server and lab; re-exported
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_NAME,
+    HEADER_KEY,
+    CheckpointMismatchError,
+    atomic_write,
+    dumps,
+    robot_identity,
+    checkpoint_header,
+    encode_checkpoint,
+    read_checkpoint,
+    check_compatible,
+    fsync_dir,
+)
 from hardware.errors import BadConfigError
-from hardware.robot import RobotInfo
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_FORMAT = 1  # bump when the header layout below changes
-CHECKPOINT_NAME = "brain.npz"
 DB_NAME = "runs.sqlite"
 CONFIG_NAME = "config.json"
 TOKEN_NAME = "token"
 ESTOP_NAME = "estop"  # present while an E-stop is engaged, so it outlives a restart
-HEADER_KEY = "__header__"
 # Rows after the checkpoint that recovery may drop: the one in flight. More means the files
 # were mixed up by hand, and deleting them would destroy data.
 MAX_ORPHAN_ROWS = 1
-
-
-class CheckpointMismatchError(BadConfigError):
-    """A checkpoint of another format version, grid or robot than this run."""
-
-
-def _fsync_dir(path: Path) -> None:
-    # The rename is durable only once the directory entry is on disk.
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path: Path, data: bytes, mode: int = 0o644, keep_prev: bool = False) -> None:
-    """Write ``data`` to ``path`` so that a crash leaves either the old or the new file.
-
-    Temp file in the same directory, fsync, (optionally keep the old file as ``.prev`` via a
-    hard link, so ``path`` exists at every instant), rename over, fsync the directory.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        if keep_prev and path.exists():
-            prev = path.with_name(path.name + ".prev")
-            prev_tmp = prev.with_name(f".{prev.name}.{os.getpid()}.tmp")
-            prev_tmp.unlink(missing_ok=True)
-            os.link(path, prev_tmp)
-            os.replace(prev_tmp, prev)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def dumps(obj: Any) -> str:
-    """JSON for headers, rows and messages; numpy scalars and arrays become plain numbers."""
-    return json.dumps(obj, default=_json_default, separators=(",", ":"))
-
-
-def robot_identity(info: RobotInfo) -> dict[str, Any]:
-    """What a checkpoint records of the robot it was learned on (checked on resume)."""
-    return {"kind": info.kind, "name": info.name, "dim_x": info.dim_x}
-
-
-def checkpoint_header(agent_header: dict[str, Any], *, iteration: int, grid: str,
-                      robot: dict[str, Any], last: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The header of a checkpoint file around ``agent.to_state()``'s own header.
-
-    ``robot`` is {kind, name, dim_x}; ``last`` is {state, g, g3} of the last observation.
-    One place for the layout, so the daemon and offline training write the same files.
-    """
-    return {"format": CHECKPOINT_FORMAT, "iteration": int(iteration), "grid": grid,
-            "robot": dict(robot), "saved": time.time(), "last": dict(last or {}),
-            "agent": agent_header}
-
-
-def encode_checkpoint(header: dict[str, Any], arrays: dict[str, np.ndarray]) -> bytes:
-    if HEADER_KEY in arrays:
-        raise ValueError(f"array name {HEADER_KEY!r} is reserved for the header")
-    buf = io.BytesIO()
-    head = np.frombuffer(dumps(header).encode(), dtype=np.uint8)
-    np.savez(buf, **{HEADER_KEY: head}, **arrays)
-    return buf.getvalue()
-
-
-def read_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Header and arrays of a checkpoint file; BadConfigError if it is not one."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # zipfile/numpy raise many kinds for a damaged file
-        raise BadConfigError(f"{path} is not a readable checkpoint: {exc}") from exc
-    if HEADER_KEY not in arrays:
-        raise BadConfigError(f"{path} has no curiosom header; not a checkpoint of this daemon")
-    try:
-        header = json.loads(arrays.pop(HEADER_KEY).tobytes().decode())
-    except ValueError as exc:
-        raise BadConfigError(f"{path}: damaged checkpoint header: {exc}") from exc
-    return header, arrays
-
-
-def check_compatible(header: dict[str, Any], expected: dict[str, Any], source: Path,
-                     check_robot: bool = True) -> None:
-    """Refuse a checkpoint that does not fit this run, with a message saying how to proceed."""
-    fmt = header.get("format")
-    if fmt != CHECKPOINT_FORMAT:
-        raise CheckpointMismatchError(
-            f"{source}: checkpoint format {fmt!r}, this daemon reads format {CHECKPOINT_FORMAT}")
-    if header.get("grid") != expected["grid"]:
-        raise CheckpointMismatchError(
-            f"{source}: checkpoint is for grid {header.get('grid')!r}, this run uses "
-            f"{expected['grid']!r}; pass --grid {header.get('grid')} or --fresh")
-    robot, want = header.get("robot", {}), expected["robot"]
-    if robot.get("dim_x") != want["dim_x"]:
-        raise CheckpointMismatchError(
-            f"{source}: checkpoint has {robot.get('dim_x')} servos, robot {want['name']!r} has "
-            f"{want['dim_x']}")
-    if check_robot and (robot.get("kind"), robot.get("name")) != (want["kind"], want["name"]):
-        raise CheckpointMismatchError(
-            f"{source}: checkpoint was learned on robot {robot.get('kind')}/{robot.get('name')}, "
-            f"this run drives {want['kind']}/{want['name']}; use --robot {robot.get('kind')}, "
-            f"--fresh, or --brain FILE to start deliberately from another robot's brain")
 
 
 @dataclass
@@ -340,7 +227,7 @@ class Store:
         dest.mkdir(parents=True)
         for n in present:
             shutil.move(str(self.dir / n), dest / n)
-        _fsync_dir(self.dir)
+        fsync_dir(self.dir)
         return dest
 
     def latest_checkpoint(self) -> tuple[dict[str, Any], dict[str, np.ndarray], Path] | None:
@@ -424,7 +311,7 @@ class Store:
             atomic_write(path, f"{time.strftime('%Y-%m-%d %H:%M:%S')} {why}\n".encode(), mode=0o600)
         elif path.exists():
             path.unlink()
-            _fsync_dir(self.dir)
+            fsync_dir(self.dir)
 
     def write_config(self, snapshot: dict[str, Any]) -> None:
         atomic_write(self.dir / CONFIG_NAME, json.dumps(snapshot, indent=2, default=_json_default).encode())

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from core.iteration import act, observe
 from hardware.errors import CommunicationError, CuriosomError, SimulationDivergedError
 from hardware.postures import NAMED_TILTS
 from hardware.robot import Robot
@@ -454,23 +455,17 @@ class Runtime:
             self.store.log.event("fault", detail)
         self._changed()
 
+    def _end_rest(self) -> None:
+        if self._resting:  # the robot accepted a move again: the rest is over
+            self._resting = False
+            self._changed()
+
     async def _iterate(self) -> None:
         s = self.settings
         x_sent: np.ndarray | None = None
-        if self._x_target is not None:
-            # steps 8-11: move to x_target for t_move, hold, rest t_rest
-            self._mark("move")
-            x_sent = await self.robot.move(self._x_target, s.t_move)
-            if self._resting:  # the robot accepted a move again: the rest is over
-                self._resting = False
-                self._changed()
-            self._mark("hold")
-            await self.robot.hold()
-            self._mark("rest")
-            await self.robot.rest(s.t_rest)
-        self._mark("observe")  # step 1
-        obs = await self.robot.observe()
-        g = np.asarray(self.agent.space.global_from_sensors(obs.tilt, obs.g3), dtype=float)
+        if self._x_target is not None:  # steps 8-11 (core.iteration, shared with lab.train)
+            x_sent = await act(self.robot, self._x_target, s.t_move, s.t_rest, self._mark, self._end_rest)
+        obs, g = await observe(self.robot, self.agent.space, self._mark)  # step 1
         # Step and commit under one lock: a checkpoint of iteration n is never written before
         # row n (the recovery rule depends on that order), not even by POST /api/checkpoint.
         async with self._commit_lock:
