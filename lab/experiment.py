@@ -537,9 +537,18 @@ class RayBackend:
         if self.started:
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if address:
-                ray.init(address=address, **kw)
+                kw["address"] = address
             else:
-                ray.init(num_cpus=jobs, **kw)
+                kw["num_cpus"] = jobs
+            for attempt in range(3):
+                try:
+                    ray.init(**kw)
+                    break
+                except Exception as exc:  # noqa: BLE001 - Ray's start-up timeout (30 s) on a loaded machine
+                    ray.shutdown()
+                    if attempt == 2 or "timed out" not in str(exc):
+                        raise CliError(f"Ray did not start: {' '.join(str(exc).split())[:300]}") from exc
+                    log.warning("Ray start-up timed out; trying again")
         self.remote = ray.remote(num_cpus=1, max_retries=0)(run_cell)
         self.running: dict[Any, Cell] = {}
         # Submitting far more tasks than the cluster has CPUs only queues them in Ray.
@@ -726,6 +735,8 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
     except KeyboardInterrupt:
         bar.close()
         be.close()
+        run_info.update(wall_s=time.perf_counter() - t0, iterations=its_done, failed=failed, interrupted=True)
+        (out / SPEC_NAME).write_text(json.dumps(stored, indent=1))
         print(f"interrupted: finished cells are kept in {out}; continue with --resume", file=sys.stderr)
         raise
     finally:
@@ -818,8 +829,22 @@ def cmd_report(args: argparse.Namespace) -> int:
     for d in args.dirs:
         if not (d / SPEC_NAME).is_file():
             raise CliError(f"{d} holds no experiment ({SPEC_NAME} missing)")
-    if args.out is None and len(args.dirs) > 1:
+    if args.report_dirs is not None and len(args.report_dirs) != len(args.dirs):
+        raise CliError("--report-dirs needs one directory per DIR")
+    if args.out is None and len(args.dirs) > 1 and args.summary is None:
         raise CliError("comparing several experiments needs --out DIR for the comparison report")
+    if args.summary is not None:
+        from lab.report import summary_markdown
+
+        bench = None
+        if args.bench is not None:
+            try:
+                bench = json.loads(args.bench.read_text())
+            except (OSError, ValueError) as exc:
+                raise CliError(f"--bench {args.bench}: {exc}") from exc
+        args.summary.write_text(summary_markdown(args.dirs, args.report_dirs, bench))
+        print(args.summary)
+        return 0
     for f in write_report(args.dirs, out=args.out):
         print(f)
     return 0
@@ -850,6 +875,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("dirs", nargs="+", type=Path, metavar="DIR")
     r.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="where the report goes (default DIR; required when comparing several)")
+    r.add_argument("--summary", type=Path, default=None, metavar="FILE",
+                   help="write one page of headline numbers over the DIRs (docs/results.md) instead")
+    r.add_argument("--report-dirs", type=Path, nargs="+", default=None, metavar="DIR",
+                   help="with --summary: where each DIR's report was published, for the links")
+    r.add_argument("--bench", type=Path, default=None, metavar="JSON",
+                   help="with --summary: a `curiosom bench experiment --json` output to include")
     r.set_defaults(func=cmd_report)
 
 

@@ -189,6 +189,13 @@ def test_results_do_not_depend_on_jobs_or_order(tiny_run, tmp_path):
     out1 = tmp_path / "jobs1"
     _run(spec, out1, jobs=1)
     assert _numbers(out1) == _numbers(out2)
+    # comparing several experiments: every setting of each, named experiment:setting
+    cmp_dir = tmp_path / "cmp"
+    assert cli_main(["report", str(out1), str(out2), "--out", str(cmp_dir)]) == 0
+    text = (cmp_dir / "report.md").read_text()
+    assert "| tiny:ref | tiny:pt |" in text and "## Comparisons between settings" in text
+    assert cli_main(["report", str(out1), str(out2), "--summary", str(tmp_path / "results.md")]) == 0
+    assert "| ref | 2 |" in (tmp_path / "results.md").read_text()
 
 
 @pytest.mark.slow

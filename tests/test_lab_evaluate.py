@@ -61,6 +61,13 @@ def test_evaluate_json_comes_from_ground_truth(bioloid_run: Path):
     assert "| back ↔ right side |" in p.stdout and "| back → sitting |" in p.stdout
 
 
+def test_one_reused_body_gives_the_records_of_a_fresh_body_per_trial(bioloid_run: Path):
+    fresh = ev.evaluate_run(bioloid_run, trials=2, seed=3, max_steps=3, reuse_robot=False)
+    reused = ev.evaluate_run(bioloid_run, trials=2, seed=3, max_steps=3, reuse_robot=True)
+    assert reused["records"] == fresh["records"]
+    assert any(r.get("moves") for r in fresh["records"])  # the bodies did move
+
+
 class _Blind:
     """A SimRobot whose ground truth says "other" after the first move: nothing can succeed."""
 
