@@ -66,7 +66,7 @@ def atomic_write(path: Path, data: bytes, mode: int = 0o644, keep_prev: bool = F
     fsync_dir(path.parent)
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):
@@ -78,7 +78,7 @@ def _json_default(obj: Any) -> Any:
 
 def dumps(obj: Any) -> str:
     """JSON for headers, rows and messages; numpy scalars and arrays become plain numbers."""
-    return json.dumps(obj, default=_json_default, separators=(",", ":"))
+    return json.dumps(obj, default=json_default, separators=(",", ":"))
 
 
 def robot_identity(info: RobotInfo) -> dict[str, Any]:

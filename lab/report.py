@@ -363,22 +363,25 @@ def states_section(settings: list[SettingData], rows_data: dict[str, Any], resul
         return []
     lines = ["## States visited", "",
              "Visited states after n iterations of the setting's own run (`visited_states` of metrics.jsonl): "
-             "mean ± sd over seeds, then every seed's value.", ""]
+             "mean ± sd over seeds, and every seed's value in brackets.", ""]
     rows = []
     statements = rows_data.get("statement", [])
     st_rows = []
+    points = sorted({p for sd in train for p in state_points(sd)})
     for sd in train:
         n_states = sd.cells[0].get("n_states")
         res = results.setdefault(sd.name, {})
         res["states"] = {}
-        for p in state_points(sd):
+        row = [sd.name, str(n_states)]
+        for p in points:
             vals = [visited_at(c, p) for c in sd.cells]
             ok = [v for v in vals if v is not None]
-            if not ok:
+            if not ok or p not in state_points(sd):
+                row.append("")
                 continue
             res["states"][str(p)] = vals
-            rows.append([sd.name, f"{p:,}", f"{np.mean(ok):.1f} ± {np.std(ok, ddof=1) if len(ok) > 1 else 0:.1f} / {n_states}",
-                         " ".join(str(v) for v in vals)])
+            row.append(f"{np.mean(ok):.1f} ± {np.std(ok, ddof=1) if len(ok) > 1 else 0:.1f} ({' '.join(str(v) for v in vals)})")
+        rows.append(row)
         grid = (sd.spec.get("options") or {}).get("grid")
         for st in statements:
             if "iteration" not in st or sd.spec.get("continue") or (grid or "5x5") not in st.get("grids", []):
@@ -398,7 +401,7 @@ def states_section(settings: list[SettingData], rows_data: dict[str, Any], resul
             res.setdefault("statements", {})[st["id"]] = {"hits": hits, "seeds": len(ok)}
             st_rows.append([sd.name, f"“{st['text']}” ({st['source']})", f"{rule} by iteration {st['iteration']:,}",
                             f"{hits} of {len(ok)} seeds"])
-    lines += _md_table(["setting", "iteration", "mean ± sd", "per seed"], rows)
+    lines += _md_table(["setting", "N", *[f"by {p:,}" for p in points]], rows)
     if st_rows:
         lines += ["", "The thesis's statements, checked seed by seed:", ""]
         lines += _md_table(["setting", "thesis", "test", "seeds meeting it"], st_rows)
@@ -443,8 +446,9 @@ def goto_section(exp_name: str, settings: list[SettingData], rows_data: dict[str
                 thesis = th[0].get(key, "") if th else ""
                 rows.append([label, SYMBOL[g["table"][key]], _ci(dirs.get(a)), _ci(dirs.get(b)) if b else "",
                              _thesis_symbol(thesis)])
-            lines += _md_table(["test", "notation (mean ≥ 0.5)", "a → b (cw)", "b → a (ccw)",
-                                f"thesis ({th[1]})" if th else "thesis"], rows)
+            lines += _md_table(["test", "notation (mean ≥ 0.5)", "a → b (cw)", "b → a (ccw)", "thesis"], rows)
+            if th:
+                lines += ["", f"Thesis row: {th[1]}, iteration {absolute:,}."]
             mg = [mean_goto(c, p) for c in sd.cells]
             ok = [v for v in mg if v is not None]
             if ok:

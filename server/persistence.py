@@ -44,6 +44,7 @@ from core.checkpoint import (  # noqa: F401 - the file format lives below server
     read_checkpoint,
     check_compatible,
     fsync_dir,
+    json_default,
 )
 from hardware.errors import BadConfigError
 
@@ -314,4 +315,4 @@ class Store:
             fsync_dir(self.dir)
 
     def write_config(self, snapshot: dict[str, Any]) -> None:
-        atomic_write(self.dir / CONFIG_NAME, json.dumps(snapshot, indent=2, default=_json_default).encode())
+        atomic_write(self.dir / CONFIG_NAME, json.dumps(snapshot, indent=2, default=json_default).encode())
