@@ -178,11 +178,23 @@ def _label(sd: SettingData, point: int) -> str:
     return f"iteration {start + point:,}" if not start else f"iteration {start + point:,} ({point:,} after the start)"
 
 
+def fmt_p(p: float | None) -> str:
+    return "–" if p is None else "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def smallest_p(n1: int, n2: int) -> float:
+    """The smallest two-sided p an exact rank test can give with n1 and n2 seeds."""
+    return min(1.0, 2.0 / math.comb(n1 + n2, n1)) if n1 and n2 else 1.0
+
+
 def verdict(c: dict[str, Any]) -> str:
     if c["p"] is None:
         return "no data"
     if c["p"] >= ALPHA:
-        return f"the seeds do not separate {c['a']} and {c['b']}"
+        floor = smallest_p(*c["n"])
+        extra = (f" (with {c['n'][0]} and {c['n'][1]} seeds no outcome could give p below {floor:.2f})"
+                 if floor >= ALPHA else "")
+        return f"the seeds do not separate {c['a']} and {c['b']}{extra}"
     hi = c["a"] if (c["cliffs_delta"] or 0) > 0 else c["b"]
     return f"{hi} higher ({c['effect']} effect)"
 
@@ -532,7 +544,7 @@ def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
     if not comps:
         return []
     rows = [[c["a"], c["b"], c["metric"], f"{fmt(c['mean'][0])} / {fmt(c['mean'][1])}",
-             f"{fmt(c['p'], 3)} ({c['method']})", fmt(c["cliffs_delta"]), verdict(c)] for c in comps]
+             f"{fmt_p(c['p'])} ({c['method']})", fmt(c["cliffs_delta"]), verdict(c)] for c in comps]
     return ["## Comparisons between settings", "",
             f"Two-sided Mann–Whitney U test over seeds (exact when n₁·n₂ ≤ 400, ties by mid-ranks), effect size "
             f"Cliff's δ = P(a > b) − P(a < b). “The seeds do not separate” means p ≥ {ALPHA}: with this many "
@@ -669,7 +681,7 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
             lines += ["Comparisons (two-sided Mann–Whitney U over seeds, Cliff's δ):", ""]
             for c in comps:
                 lines.append(f"- {c['a']} vs {c['b']}, {c['metric']}: {fmt(c['mean'][0])} vs {fmt(c['mean'][1])}, "
-                             f"p = {fmt(c['p'], 3)}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")
+                             f"p = {fmt_p(c['p'])}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")
             lines.append("")
         tl = timing(settings)
         lines += ["Time per cell:", "", *tl[4:]]
