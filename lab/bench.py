@@ -86,8 +86,8 @@ def _brain_cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: brain (one learning step), sim (the whole loop) or "
-                                     "hardware (the real robot's iteration period)")
+    p = sub.add_parser("bench", help="benchmarks: brain (one learning step), sim (the whole loop), "
+                                     "hardware (the real robot's iteration period) or experiment (cells)")
     bsub = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     b = bsub.add_parser("brain", help="cost of one full step with 18 direct dimensions")
     b.add_argument("--json", action="store_true")
@@ -103,3 +103,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     import lab.bench_hardware as bench_hardware
 
     bench_hardware.register(bsub)
+    from lab.bench_experiment import register as register_experiment
+
+    register_experiment(bsub)

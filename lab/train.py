@@ -1,11 +1,12 @@
 """``curiosom train``: the learning loop of thesis section 3.2.6, headless, in the simulator.
 
 One iteration is: observe -> g = space.global_from_sensors(tilt, g3) -> agent.step(x, g)
--> robot.move(x_target, t_move) -> robot.hold() -> robot.rest(t_rest), the same order as
-the daemon (``server.runtime``), so N iterations are N observations with N - 1 moves between.
+-> robot.move(x_target, t_move) -> robot.hold() -> robot.rest(t_rest), with the robot's half
+in ``core.iteration``, shared with the daemon (``server.runtime``), so N iterations are N
+observations with N - 1 moves between.
 
 RUN_DIR receives:
-- ``brain.npz`` (+ ``.prev``): the checkpoint in the daemon's format (``server.persistence``),
+- ``brain.npz`` (+ ``.prev``): the checkpoint in the brain's file format (``core.checkpoint``),
   so ``curiosom run --brain RUN_DIR/brain.npz`` and ``curiosom evaluate RUN_DIR`` read it;
   written every ``--checkpoint-every`` iterations, at the end and on Ctrl-C / SIGTERM.
 - ``config.json``: how the run was made (agent config, body, seed, timings, body commit).
@@ -31,6 +32,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,8 +44,7 @@ import numpy as np
 
 from brain import Agent, AgentConfig, GridSpec
 from hardware.errors import BadConfigError
-from server.cli import CliError
-from server.persistence import (
+from core.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
     atomic_write,
@@ -51,11 +52,14 @@ from server.persistence import (
     encode_checkpoint,
     read_checkpoint,
 )
-from server.persistence import robot_identity as persisted_identity
+from core.checkpoint import robot_identity as persisted_identity
+from core.iteration import act, observe
+from server.cli import CliError
 
 log = logging.getLogger(__name__)
 
 CONFIG_NAME = "config.json"
+KEPT_DIR = "checkpoints"  # --keep-checkpoints N,...: RUN_DIR/checkpoints/<N>.npz after N iterations of this run
 METRICS_NAME = "metrics.jsonl"
 SNAPSHOTS_NAME = "snapshots.json"
 HIST_EDGES = np.linspace(0.0, 1.0, 11)  # brain.metrics.failure_histogram's 10 bins over [0, 1]
@@ -98,7 +102,7 @@ def body_commit() -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- checkpoints
 def write_checkpoint(path: Path, agent: Agent, robot_id: dict[str, Any], last: dict[str, Any]) -> None:
-    """The daemon's checkpoint layout (server.persistence), so both read each other's files."""
+    """The daemon's checkpoint layout (core.checkpoint), so both read each other's files."""
     agent_header, arrays = agent.to_state()
     header = checkpoint_header(agent_header, iteration=agent.iteration, grid=agent.config.grid,
                                robot=robot_id, last=last)
@@ -245,6 +249,8 @@ class StopFlag:
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> StopFlag:
+        if threading.current_thread() is not threading.main_thread():
+            return self  # signals reach only the main thread (e.g. a Ray task's worker thread)
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old[sig] = signal.signal(sig, self._handle)
         return self
@@ -273,12 +279,9 @@ async def run_loop(robot: Any, agent: Agent, iterations: int, rec: RunRecorder, 
     attempt_mode = "learn"
     try:
         while done < iterations and not stop:
-            if x_target is not None:  # steps 8-11
-                await robot.move(x_target, t_move)
-                await robot.hold()
-                await robot.rest(t_rest)
-            obs = await robot.observe()  # step 1
-            g = agent.space.global_from_sensors(obs.tilt, obs.g3)
+            if x_target is not None:
+                await act(robot, x_target, t_move, t_rest)  # steps 8-11
+            obs, g = await observe(robot, agent.space)  # step 1
             res = agent.step(obs.x, g)  # steps 2-7
             x_target = res.x_target
             row = rec.record(res, attempt_mode, obs, g, robot.health())
@@ -294,6 +297,22 @@ async def run_loop(robot: Any, agent: Agent, iterations: int, rec: RunRecorder, 
 
 
 # ----------------------------------------------------------------------------- the command
+def kept_checkpoint(run_dir: Path, done: int) -> Path:
+    """Where ``--keep-checkpoints`` puts the brain after ``done`` iterations of the run."""
+    return Path(run_dir) / KEPT_DIR / f"{done}.npz"
+
+
+def _iteration_list(text: str) -> list[int]:
+    """An argparse type: "0,500,1000" -> sorted distinct counts >= 0."""
+    try:
+        vals = sorted({int(v) for v in text.split(",") if v.strip()})
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected iteration counts like 500,1000, got {text!r}") from exc
+    if not vals or vals[0] < 0:
+        raise argparse.ArgumentTypeError(f"expected iteration counts >= 0, got {text!r}")
+    return vals
+
+
 def _positive(cast: type, what: str) -> Any:
     """An argparse type: a finite number > 0 of ``cast``, with a message naming ``what``."""
     def parse(text: str) -> Any:
@@ -333,6 +352,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--t-move", type=_seconds, default=1.0, metavar="S")
     p.add_argument("--t-rest", type=_seconds, default=1.0, metavar="S")
     p.add_argument("--checkpoint-every", type=int, default=200, metavar="N", help="0: only at the end")
+    p.add_argument("--keep-checkpoints", type=_iteration_list, default=None, metavar="N,N,...",
+                   help=f"also keep the brain after these iterations of this run in RUN_DIR/{KEPT_DIR}/N.npz "
+                        "(0: the starting brain); curiosom experiment evaluates them")
     p.add_argument("--no-plots", dest="plots", action="store_false", help="skip the PNG figures")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -428,6 +450,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             last.update(state=row["state"], g=row["g"], g3=row["g3"])
         write_checkpoint(ckpt, agent, robot_id, dict(last))
 
+    keep = set(args.keep_checkpoints or ())
+    if keep:
+        (out / KEPT_DIR).mkdir(exist_ok=True)
+        if 0 in keep:
+            write_checkpoint(kept_checkpoint(out, 0), agent, robot_id, {})
+
     from tqdm import tqdm
 
     bar = tqdm(total=args.iterations, unit="it", desc="train", disable=not args.progress,
@@ -435,6 +463,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     def on_iteration(row: dict[str, Any]) -> None:
         last.update(state=row["state"], g=row["g"], g3=row["g3"])
+        if row["iteration"] - start_it in keep:
+            write_checkpoint(kept_checkpoint(out, row["iteration"] - start_it), agent, robot_id, dict(last))
         bar.update(1)
         if row["iteration"] % 10 == 0 or row["iteration"] == start_it + 1:
             bar.set_postfix_str(f"visited {row['visited_states']}/{row['n_states']} "
