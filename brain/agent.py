@@ -11,7 +11,7 @@ import numpy as np
 
 from brain.hypersom import NORMS, HyperSOM
 from brain.metrics import M_PRIME, failure_histogram, failure_probability
-from brain.planner import CHOOSERS, MODELS, Planner
+from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
 
 FORMAT = "curiosom-brain"
@@ -40,6 +40,14 @@ class AgentConfig:
     goto_min_p: float = 0.25  # believed reachable when the greedy path succeeds with at least this
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
+    # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
+    # the thesis. chooser "mass" / "conn" and transition_model "full" are options too.
+    edge_postures: bool = False  # L1: a direct coordinate per state-action, two-step execution
+    edge_threshold: float = 1.0  # L1: edge mass needed before its posture replaces the node's
+    sa_mass: bool = False  # L2: a node's mass is the sum of its incoming state-actions' masses
+    decay_start: bool = False  # L3: a failed transition decays the start node too
+    ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
+    fail_value: str = "none"  # L6: "none" (C3) or "stay" (a failure keeps gamma V(s_i))
 
     def __post_init__(self) -> None:
         GridSpec.parse(self.grid)
@@ -57,21 +65,84 @@ class AgentConfig:
             ("gen_norm", self.gen_norm in NORMS, f"one of {NORMS}"),
             ("goto_max_steps", isinstance(self.goto_max_steps, int) and self.goto_max_steps >= 1, "an integer >= 1"),
             ("goto_min_p", 0.0 <= self.goto_min_p <= 1.0, "in [0, 1]"),
+            ("edge_threshold", math.isfinite(self.edge_threshold) and self.edge_threshold >= 0, "finite and >= 0"),
+            ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
+            ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
         ]
         for name, ok, what in checks:
             if not ok:
                 raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
+        if self.fail_value == "stay" and self.transition_model == "full":
+            raise ValueError("fail_value='stay' needs transition_model='success' "
+                             "(the full model already values where failures lead)")
+
+    @property
+    def learner(self) -> str:
+        """Which learner this is: "thesis", "extended", or "custom" (brain.learner)."""
+        from brain.learner import learner_name
+
+        return learner_name(self)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return {**dataclasses.asdict(self), "learner": self.learner}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AgentConfig:
+        d = {k: v for k, v in d.items() if k != "learner"}  # derived from the options
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown agent config field(s): {', '.join(unknown)}")
         return cls(**d)
+
+
+class EdgePostures:
+    """L1: a direct coordinate x_{i->g} and mass m_{i->g} per state-action (section 6.2.6, 7.2).
+
+    Built only by successful attempts at that state-action (centre of mass of the postures it
+    arrived with, eq 2.17) and decayed only by its failures (eq 2.18). Used for an attempt once
+    its mass reaches ``threshold``; until then the node posture (GetTarget on x_g) is used.
+    """
+
+    def __init__(self, space: StateSpace, dim_x: int, lam: float, threshold: float) -> None:
+        self.space, self.lam, self.threshold = space, float(lam), float(threshold)
+        self.x = np.zeros((space.m, dim_x))
+        self.m = np.zeros(space.m)
+
+    def record(self, s_i: int, s_g: int, s_f: int, x: np.ndarray, m_prime: float) -> None:
+        e = self.space.edge(s_i, s_g)
+        if e is None:
+            return
+        if s_f != s_g:
+            self.m[e] *= self.lam
+            return
+        total = self.m[e] + m_prime
+        if total > 0:
+            self.x[e] = (self.m[e] * self.x[e] + m_prime * x) / total
+        self.m[e] = total
+
+    def earned(self, e: int) -> bool:
+        return bool(self.m[e] > 0 and self.m[e] >= self.threshold)
+
+    def target(self, e: int, rng: np.random.Generator, explore: bool = True) -> np.ndarray:
+        """GetTarget (Algorithm 3) around x_{i->g} with the edge's own search radius."""
+        if not explore:
+            return np.clip(self.x[e], -1.0, 1.0)
+        r = 1.0 / (1.0 + self.m[e])
+        u = rng.random()
+        dx = rng.standard_normal(self.x.shape[1])
+        return np.clip(self.x[e] + r * u * dx, -1.0, 1.0)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"edge.x": self.x.copy(), "edge.m": self.m.copy()}
+
+    def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """A checkpoint without edges (a thesis brain) starts every edge empty."""
+        if "edge.x" in arrays:
+            x, m = np.asarray(arrays["edge.x"], dtype=float), np.asarray(arrays["edge.m"], dtype=float)
+            if x.shape != self.x.shape or m.shape != self.m.shape:
+                raise ValueError(f"checkpoint array edge.x has shape {x.shape}, expected {self.x.shape}")
+            self.x, self.m = x.copy(), m.copy()
 
 
 @dataclass
@@ -89,6 +160,7 @@ class StepResult:
     reward: float
     mode: str  # "learn" or "goto": the mode of the next attempt
     goto: dict[str, Any] | None = None
+    settle: bool = False  # L1: the next move is the second step, to the node posture x_B
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -103,10 +175,17 @@ class Agent:
         self.config = cfg = config or AgentConfig()
         self.space = space or make_space(cfg.grid, cfg.ra)
         self.som = HyperSOM(self.space, cfg.dim_x, lam=cfg.lam, xi=cfg.xi,
-                            generalize=cfg.generalize, gen_norm=cfg.gen_norm)
+                            generalize=cfg.generalize, gen_norm=cfg.gen_norm,
+                            sa_mass=cfg.sa_mass, decay_start=cfg.decay_start)
         self.planner = Planner(self.space, chooser=cfg.chooser, gamma=cfg.gamma, max_ts=cfg.max_ts,
                                max_tsa=cfg.max_tsa, transition_model=cfg.transition_model,
-                               vi_tol=cfg.vi_tol, vi_max_sweeps=cfg.vi_max_sweeps)
+                               vi_tol=cfg.vi_tol, vi_max_sweeps=cfg.vi_max_sweeps,
+                               ts_init=cfg.ts_init, fail_value=cfg.fail_value)
+        self.edges = EdgePostures(self.space, cfg.dim_x, cfg.lam, cfg.edge_threshold) if cfg.edge_postures else None
+        # What the pending move is (L1 only): "node" (GetTarget around x_g), "edge" (around
+        # x_{i->g}) or "settle" (the second step, to x_i itself).
+        self.pending_kind = "node"
+        self.settles = 0
         self.rng = np.random.default_rng(cfg.seed)
         self.iteration = 0
         self.visits = np.zeros(self.space.n, dtype=np.int64)
@@ -123,17 +202,32 @@ class Agent:
         prev = goal = None
         success: bool | None = None
         rewards = {"reward_s": 0.0, "reward_sa": 0.0, "reward": 0.0}
+        kind = self.pending_kind
         if self.pending is not None:
             prev, goal, attempt_mode = self.pending
             success = s_c == goal
         else:
             attempt_mode = "learn"
-        if attempt_mode == "learn":
+        if kind == "settle":
+            # L1's second step is a move, but no attempt: train the map on where it left the
+            # body, with no goal to decay and nothing for the planner to learn.
+            if attempt_mode == "learn":
+                self.som.update(x, m_prime, s_c, None)
+                self.visits[s_c] += 1
+            prev = goal = success = None
+        elif attempt_mode == "learn":
             # 2. + 5. train the hyperSOM; a failed attempt decays the goal (Algorithm 2).
-            self.som.update(x, m_prime, s_c, goal)
+            rho_before = self._rho(goal) if self.config.chooser == "mass" and goal is not None else 0.0
+            if self.config.sa_mass or self.config.decay_start:
+                self.som.update(x, m_prime, s_c, goal, prev)
+            else:
+                self.som.update(x, m_prime, s_c, goal)
             self.visits[s_c] += 1
             if prev is not None:
-                r = self.planner.observe(prev, goal, s_c)  # 4. train the RL on s_p -> s_g ended in s_c
+                if self.edges is not None:
+                    self.edges.record(prev, goal, s_c, x, m_prime)
+                change = self._rho(goal) - rho_before if self.config.chooser == "mass" else None
+                r = self.planner.observe(prev, goal, s_c, change)  # 4. train the RL on s_p -> s_g ended in s_c
                 rewards = {k: r[k] for k in ("reward_s", "reward_sa", "reward")}
         self.last = rewards
         self.iteration += 1
@@ -141,21 +235,42 @@ class Agent:
         goto_info = None
         if self.goto_state is not None:
             goto_info = self._goto_progress(s_c, attempt_mode)
-        if self.goto_state is not None:
+        mode = "goto" if self.goto_state is not None else "learn"
+        settle = kind == "edge" and bool(success)
+        if settle:
+            # L1: arrived in B with x_{A->B}; the second step goes to x_B, so that B is always
+            # left from the same posture (section 6.2.6).
+            next_goal, x_t, self.pending_kind = s_c, np.clip(self.som.x[s_c], -1.0, 1.0), "settle"
+            self.settles += 1
+        elif mode == "goto":
             next_goal = self.planner.choose(s_c, self.rng, q=self._goto_q)  # greedy on P_SA
-            x_t = self.som.target(next_goal, self.rng, explore=self.config.goto_explore)
-            mode = "goto"
+            x_t = self._target(s_c, next_goal, explore=self.config.goto_explore)
         else:
             next_goal = self.planner.choose(s_c, self.rng)  # 6. ask the RL for the next goal
-            x_t = self.som.target(next_goal, self.rng)  # 7. GetTarget (Algorithm 3)
-            mode = "learn"
+            x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
         return StepResult(self.iteration, s_c, m_prime, prev, goal, success, next_goal, x_t,
-                          rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info)
+                          rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info,
+                          settle)
+
+    def _target(self, s: int, goal: int, explore: bool = True) -> np.ndarray:
+        """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1)."""
+        if self.edges is not None:
+            e = self.space.edge(s, goal)
+            if e is not None and self.edges.earned(e):
+                self.pending_kind = "edge"
+                return self.edges.target(e, self.rng, explore)
+            self.pending_kind = "node"
+        return self.som.target(goal, self.rng, explore=explore)
+
+    def _rho(self, s: int) -> float:
+        """The success probability 1 - rho of eq 3.9 for one node (the mass chooser's measure)."""
+        return float(1.0 - failure_probability(self.som.m[s], self.config.lam, M_PRIME))
 
     def discard_pending(self) -> None:
         """Forget the planned attempt (the robot did not carry it out: pause, e-stop, restart)."""
         self.pending = None
+        self.pending_kind = "node"
 
     def _check_x(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float).reshape(-1)
@@ -235,6 +350,7 @@ class Agent:
             "unvisited_states": self.space.n - visited, "unvisited_sa": self.space.m - vsa,
             "mean_p_fail": float(pf.mean()), "p_fail_hist": failure_histogram(pf),
             **{k: float(v) for k, v in self.last.items()},
+            "learner": self.config.learner, "settle_moves": self.settles,
         }
 
     # -- serialisation ------------------------------------------------------------------------
@@ -249,6 +365,11 @@ class Agent:
         }
         arrays = {"som.x": self.som.x.copy(), "som.m": self.som.m.copy(), "visits": self.visits.copy()}
         arrays.update(self.planner.arrays())
+        if self.config.sa_mass:
+            arrays["som.m_sa"], arrays["som.m_free"] = self.som.m_sa.copy(), self.som.m_free.copy()
+        if self.edges is not None:
+            arrays.update(self.edges.arrays())
+            header["edges"] = {"pending_kind": self.pending_kind, "settles": self.settles}
         if self._goto_q is not None:
             arrays["goto.q"] = self._goto_q.copy()
         json.dumps(header)  # fail here, not at write time, if something is not JSON-able
@@ -269,6 +390,9 @@ class Agent:
                 a, b = getattr(cfg, name), getattr(expect, name)
                 if a != b:
                     raise ValueError(f"checkpoint was made with {name}={a!r} but this run uses {name}={b!r}")
+            from brain.learner import reconcile
+
+            cfg = reconcile(cfg, expect)
         agent = cls(cfg)
         if header["space"] != agent.space.signature():
             raise ValueError(f"checkpoint state space {header['space']} differs from {agent.space.signature()}")
@@ -279,6 +403,13 @@ class Agent:
         agent.som.m = np.array(arrays["som.m"], dtype=float)
         agent.visits = np.array(arrays["visits"], dtype=np.int64)
         agent.planner.load_arrays(arrays)
+        if cfg.sa_mass:
+            agent.som.load_sa(arrays.get("som.m_sa"), arrays.get("som.m_free"))
+        if agent.edges is not None:
+            agent.edges.load_arrays(arrays)
+            extra = header.get("edges") or {}
+            agent.pending_kind = str(extra.get("pending_kind", "node"))
+            agent.settles = int(extra.get("settles", 0))
         agent.iteration = int(header["iteration"])
         agent.pending = tuple(header["pending"]) if header["pending"] is not None else None  # type: ignore[assignment]
         agent.goto_state = header["goto"]

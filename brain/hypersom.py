@@ -20,7 +20,8 @@ class HyperSOM:
     """Nodes of the hyperSOM over a state space, with direct coordinates of dimension ``dim_x``."""
 
     def __init__(self, space: StateSpace, dim_x: int, lam: float = 0.8, xi: float = math.log(100),
-                 generalize: bool = True, gen_norm: str = "euclidean", clip_approx: bool = True) -> None:
+                 generalize: bool = True, gen_norm: str = "euclidean", clip_approx: bool = True,
+                 sa_mass: bool = False, decay_start: bool = False) -> None:
         if int(dim_x) != dim_x or dim_x < 1:
             raise ValueError(f"dim_x must be an integer >= 1, got {dim_x}")
         if not 0.0 <= lam <= 1.0:
@@ -36,14 +37,29 @@ class HyperSOM:
         self.m = np.zeros(space.n)
         k = space.k.astype(float)
         self._k = k
+        # Options beyond the thesis (docs/algorithm.md, "Learner options"); off by default.
+        self.decay_start = bool(decay_start)
+        self.sa_mass = bool(sa_mass)
+        if self.sa_mass:
+            # m_i = m_free_i + sum of the masses of the state-actions into i (section 7.2).
+            self.m_sa = np.zeros(space.m)
+            self.m_free = np.zeros(space.n)
 
     # -- Algorithm 2 -------------------------------------------------------------------------
-    def update(self, x: np.ndarray, m_prime: float, i_c: int, i_g: int | None) -> None:
-        """Train on the datapoint (x, m') observed in state i_c after aiming for i_g."""
+    def update(self, x: np.ndarray, m_prime: float, i_c: int, i_g: int | None, i_p: int | None = None) -> None:
+        """Train on the datapoint (x, m') observed in state i_c after aiming from i_p for i_g."""
         if self.frozen:
+            return
+        if self.sa_mass:
+            self._update_sa(x, m_prime, i_c, i_g, i_p)
             return
         if i_g is not None and i_c != i_g:
             self.m[i_g] *= self.lam  # eq 2.18: a failed transition decays the goal's mass
+            if self.decay_start and i_p is not None and i_p != i_g:
+                self.m[i_p] *= self.lam  # section 6.2.7: the start node too
+        self._train(x, m_prime, i_c)
+
+    def _train(self, x: np.ndarray, m_prime: float, i_c: int) -> None:
         if not self.generalize:
             self._merge(i_c, x, m_prime)
             return
@@ -53,6 +69,45 @@ class HyperSOM:
         w = np.divide(ms, total, out=np.zeros_like(ms), where=total > 0)
         self.x += w[:, None] * (xs - self.x)
         self.m = total
+
+    def _update_sa(self, x: np.ndarray, m_prime: float, i_c: int, i_g: int | None, i_p: int | None) -> None:
+        """Per-state-action mass (section 7.2, second bullet; docs/algorithm.md L2).
+
+        The datapoint's own mass m' goes to the state-action (i_p, i_c) that brought the body
+        here, if it is an allowed one; generalised masses (eq 2.26) go to the nodes' free
+        shares. A failure of (i_p, i_g) decays that state-action's share and i_g's free share,
+        never the shares of the other state-actions into i_g.
+        """
+        e_arrive = self.space.edge(i_p, i_c) if i_p is not None else None
+        if i_g is not None and i_c != i_g:
+            e_fail = self.space.edge(i_p, i_g) if i_p is not None else None
+            if e_fail is not None:
+                self.m_sa[e_fail] *= self.lam
+            self.m_free[i_g] *= self.lam
+            if self.decay_start and i_p is not None and i_p != i_g:
+                self.m_free[i_p] *= self.lam
+                self.m_sa[self.space.dst == i_p] *= self.lam
+        self.m = self._node_mass()
+        before = self.m.copy()
+        self._train(x, m_prime, i_c)
+        added = self.m - before
+        if e_arrive is not None:
+            added[i_c] -= m_prime
+            self.m_sa[e_arrive] += m_prime
+        self.m_free += added
+        self.m = self._node_mass()
+
+    def _node_mass(self) -> np.ndarray:
+        return self.m_free + np.bincount(self.space.dst, weights=self.m_sa, minlength=self.space.n)
+
+    def load_sa(self, m_sa: np.ndarray | None, m_free: np.ndarray | None) -> None:
+        """Restore the per-state-action shares; a thesis brain's masses all become free shares."""
+        if m_sa is None or m_free is None:
+            self.m_sa = np.zeros(self.space.m)
+            self.m_free = self.m.copy()
+        else:
+            self.m_sa, self.m_free = np.array(m_sa, dtype=float), np.array(m_free, dtype=float)
+        self.m = self._node_mass()
 
     def _merge(self, i: int, x: np.ndarray, m_prime: float) -> None:
         """Eq 2.17: x_i <- (m_i x_i + m' x') / (m_i + m'), m_i <- m_i + m'."""

@@ -16,8 +16,11 @@ import numpy as np
 
 from brain.states import StateSpace
 
-CHOOSERS = ("ac", "acw0", "ra")
+CHOOSERS = ("ac", "acw0", "ra", "mass", "conn")  # mass, conn: section 6.2.3's other ideas
 MODELS = ("success", "full")
+TS_INITS = ("once", "per_neighbour")  # T(s_g) initiation: choice C6, or section 2.1.6 literally
+FAIL_VALUES = ("none", "stay")  # what a failure is worth in the success model: C3, or gamma V(s_i)
+CONN_REFRESH = 25  # steps between exact recomputations of the reach matrix (conn chooser)
 
 
 def kl(p_old: float, p_new: float) -> float:
@@ -39,6 +42,14 @@ def kl_of_update(succ: float, fail: float, success: bool, cap: float) -> tuple[f
     return s2, f2, kl(p_old, s2 / (s2 + f2))
 
 
+def _add_pair(succ: float, fail: float, cap: float) -> tuple[float, float, float]:
+    """One more success and one more failure, renormalised to the cap (eq 2.9)."""
+    s2, f2 = succ + 1.0, fail + 1.0
+    if s2 + f2 > cap:
+        s2, f2 = s2 / (s2 + f2) * cap, f2 / (s2 + f2) * cap
+    return s2, f2, 0.0
+
+
 def expected_gain(succ: float, fail: float, cap: float) -> float:
     """The information one more observation is expected to bring, under the current estimate."""
     p = succ / (succ + fail)
@@ -50,7 +61,8 @@ class Planner:
 
     def __init__(self, space: StateSpace, chooser: str = "ac", gamma: float = 0.9,
                  max_ts: float = 200, max_tsa: float = 20, transition_model: str = "success",
-                 vi_tol: float = 1e-6, vi_max_sweeps: int = 100) -> None:
+                 vi_tol: float = 1e-6, vi_max_sweeps: int = 100, ts_init: str = "once",
+                 fail_value: str = "none") -> None:
         if chooser not in CHOOSERS:
             raise ValueError(f"chooser must be one of {CHOOSERS}, got {chooser!r}")
         if not 0.0 <= gamma < 1.0:
@@ -61,11 +73,19 @@ class Planner:
             raise ValueError(f"max_tsa must be >= 2 (one success and one failure), got {max_tsa}")
         if transition_model not in MODELS:
             raise ValueError(f"transition_model must be one of {MODELS}, got {transition_model!r}")
+        if ts_init not in TS_INITS:
+            raise ValueError(f"ts_init must be one of {TS_INITS}, got {ts_init!r}")
+        if fail_value not in FAIL_VALUES:
+            raise ValueError(f"fail_value must be one of {FAIL_VALUES}, got {fail_value!r}")
+        if fail_value == "stay" and transition_model == "full":
+            raise ValueError("fail_value='stay' is for the success model; the full model already "
+                             "values where failures lead")
         if int(vi_max_sweeps) != vi_max_sweeps or vi_max_sweeps < 1:
             raise ValueError(f"vi_max_sweeps must be an integer >= 1, got {vi_max_sweeps}")
         self.space, self.chooser, self.gamma = space, chooser, float(gamma)
         self.max_ts, self.max_tsa, self.model = float(max_ts), float(max_tsa), transition_model
         self.vi_tol, self.vi_max_sweeps = float(vi_tol), int(vi_max_sweeps)
+        self.ts_init, self.fail_value = ts_init, fail_value
         n, m = space.n, space.m
         self.src, self.dst, self.starts = space.src, space.dst, space.starts
         # Initiation (sections 2.1.6 and 3.2.2): one success and one failure to the state
@@ -76,11 +96,25 @@ class Planner:
         self.tried = np.zeros(m, dtype=np.int64)
         self.ts_succ = np.ones(n)
         self.ts_fail = np.ones(n)
+        if ts_init == "per_neighbour":
+            # Section 2.1.6 read literally: T(s_g) = sum_i T(s_i, s_g), one success and one
+            # failure per initiated incoming state-action (the self-action included).
+            k = np.bincount(self.dst[self.init], minlength=n).astype(float)
+            k = np.minimum(k, self.max_ts / 2.0)
+            self.ts_succ, self.ts_fail = k.copy(), k.copy()
         g0 = expected_gain(1.0, 1.0, self.max_tsa)
         # A state-action's reward is the information its last attempt brought (eq 2.7); an
         # untried one is credited with what a first attempt is expected to bring.
         self.r_sa = np.where(self.init, g0, 0.0)
         self.r_s = np.full(n, expected_gain(1.0, 1.0, self.max_ts))
+        if ts_init == "per_neighbour":
+            self.r_s = np.array([expected_gain(a, b, self.max_ts) for a, b in zip(self.ts_succ, self.ts_fail)])
+        # Section 6.2.3's other choosers weigh the curiosity reward by what the last attempt of a
+        # state-action changed: the goal's mass ("mass") or the mean reach probability ("conn").
+        # An untried state-action keeps the neutral weight 1.
+        self.w_sa = np.ones(m) if chooser in ("mass", "conn") else np.zeros(0)
+        self.reach = self.reach_matrix() if chooser == "conn" else np.zeros((0, 0))
+        self.reach_age = np.zeros(1, dtype=np.int64)  # observations since the exact recomputation
         self.v = np.zeros(n)
         self.q = np.zeros(m)
         # Sparse failure outcomes T(s_i, s_g, s_f), f != g, only for the full model.
@@ -119,6 +153,9 @@ class Planner:
     def _initiate(self, e: int) -> None:
         self.init[e] = True
         self.succ[e], self.fail[e] = 1.0, 1.0
+        if self.ts_init == "per_neighbour":
+            g = int(self.dst[e])
+            self.ts_succ[g], self.ts_fail[g], _ = _add_pair(self.ts_succ[g], self.ts_fail[g], self.max_ts)
         self.r_sa[e] = expected_gain(1.0, 1.0, self.max_tsa)
         if self.model == "full":
             self._init_failure_outcomes(e)
@@ -137,8 +174,12 @@ class Planner:
         self.r_sa[e] = gain
         return gain
 
-    def observe(self, s_i: int, s_g: int, s_f: int) -> dict[str, float]:
-        """Record that trying s_i -> s_g ended in s_f; returns the KL rewards of eq 2.7."""
+    def observe(self, s_i: int, s_g: int, s_f: int, mass_change: float | None = None) -> dict[str, float]:
+        """Record that trying s_i -> s_g ended in s_f; returns the KL rewards of eq 2.7.
+
+        ``mass_change`` is what the mass chooser weighs with: the change of the goal's success
+        probability under eq 3.9 that this attempt caused (given by the agent, which owns masses).
+        """
         e = self.space.edge(s_i, s_g)
         if e is None or not self.init[e]:
             raise ValueError(f"{s_i} -> {s_g} is not an allowed action")
@@ -150,7 +191,12 @@ class Planner:
                 # updated with the transition that actually happened.
                 self._initiate(e_new)
                 self._record(e_new, True, s_f)
+        p_before = self.p_success()[e] if self.chooser == "conn" else 0.0
         r_sa = self._record(e, success, s_f)
+        if self.chooser == "mass":
+            self.w_sa[e] = 1.0 + abs(float(mass_change or 0.0))
+        elif self.chooser == "conn":
+            self.w_sa[e] = 1.0 + self.space.n * abs(self._reach_change(e, p_before))
         t_s, t_f, r_s = kl_of_update(self.ts_succ[s_g], self.ts_fail[s_g], success, self.max_ts)
         self.ts_succ[s_g], self.ts_fail[s_g] = t_s, t_f
         self.r_s[s_g] = r_s
@@ -162,6 +208,49 @@ class Planner:
             return r_sa
         return r_s * r_sa  # eq 2.7 (AC)
 
+    # -- the connectivity chooser (section 6.2.3) ---------------------------------------------
+    def reach_matrix(self) -> np.ndarray:
+        """R[s, t]: the best probability of reaching t from s over paths of allowed actions.
+
+        Max-product closure of P_SA (Floyd-Warshall), diagonal 1. O(N^3), so it is refreshed
+        exactly every CONN_REFRESH observations and updated in O(N^2) in between.
+        """
+        n = self.space.n
+        r = np.zeros((n, n))
+        p = self.p_success()
+        ok = self.init & (self.src != self.dst)
+        np.maximum.at(r, (self.src[ok], self.dst[ok]), p[ok])
+        np.fill_diagonal(r, 1.0)
+        for k in range(n):
+            np.maximum(r, np.outer(r[:, k], r[k, :]), out=r)
+        return r
+
+    def _reach_change(self, e: int, p_before: float) -> float:
+        """Change of the mean reach probability C = mean_{s,t} R[s, t] that the update of e caused.
+
+        An increase of P(e) is exact: R' = max(R, R[:, i] P'(e) R[g, :]), since a best path uses
+        an action at most once. A decrease is estimated to first order on the pairs whose best
+        path runs through e; the matrix is recomputed exactly every CONN_REFRESH observations.
+        """
+        i, g = int(self.src[e]), int(self.dst[e])
+        r = self.reach
+        c_before = float(r.mean())
+        p_after = float(self.p_success()[e])
+        if i == g:
+            return 0.0
+        via = np.outer(r[:, i], r[g, :])
+        self.reach_age[0] += 1
+        if p_after >= p_before:
+            np.maximum(r, via * p_after, out=r)
+            change = float(r.mean()) - c_before
+        else:
+            uses = np.isclose(r, via * p_before, rtol=1e-9, atol=0.0) & (via > 0)
+            change = float((np.where(uses, r * (p_after / p_before - 1.0), 0.0)).mean()) if p_before > 0 else 0.0
+        if self.reach_age[0] >= CONN_REFRESH:
+            self.reach = self.reach_matrix()
+            self.reach_age[0] = 0
+        return change
+
     # -- values ------------------------------------------------------------------------------
     def p_success(self) -> np.ndarray:
         """P(s_i, s_g) for every state-action (eq 2.6 reduced to success/failure)."""
@@ -171,6 +260,8 @@ class Planner:
     def edge_rewards(self) -> np.ndarray:
         if self.chooser == "acw0":
             return self.r_sa
+        if self.chooser in ("mass", "conn"):
+            return self.r_s[self.dst] * self.r_sa * self.w_sa
         return self.r_s[self.dst] * self.r_sa
 
     def _fail_term(self, v: np.ndarray) -> np.ndarray:
@@ -196,6 +287,8 @@ class Planner:
             q = p * (reward + self.gamma * v[self.dst])
             if self.model == "full":
                 q += self.gamma * self._fail_term(v)
+            elif self.fail_value == "stay":
+                q += (1.0 - p) * self.gamma * v[self.src]  # a failure is taken to stay in s_i
             q[~allowed] = -np.inf
             v_new = np.maximum.reduceat(q, self.starts)
             delta = float(np.max(np.abs(v_new - v)))
@@ -250,14 +343,25 @@ class Planner:
     ARRAYS = ("init", "succ", "fail", "tried", "ts_succ", "ts_fail", "r_sa", "r_s", "v", "q",
               "fo_edge", "fo_dst", "fo_cnt")
 
+    def _array_names(self) -> tuple[str, ...]:
+        extra = {"mass": ("w_sa",), "conn": ("w_sa", "reach", "reach_age")}.get(self.chooser, ())
+        return self.ARRAYS + extra
+
     def arrays(self) -> dict[str, np.ndarray]:
-        return {f"planner.{k}": np.asarray(getattr(self, k)).copy() for k in self.ARRAYS}
+        return {f"planner.{k}": np.asarray(getattr(self, k)).copy() for k in self._array_names()}
 
     def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
-        for k in self.ARRAYS:
+        if "planner.w_sa" not in arrays and self.chooser in ("mass", "conn"):
+            arrays = {**arrays, "planner.w_sa": np.ones(self.space.m)}  # from a thesis chooser
+        fresh_reach = self.chooser == "conn" and "planner.reach" not in arrays
+        if fresh_reach:
+            arrays = {**arrays, "planner.reach": self.reach, "planner.reach_age": np.zeros(1, dtype=np.int64)}
+        for k in self._array_names():
             a = np.asarray(arrays[f"planner.{k}"])
             cur = np.asarray(getattr(self, k))
             if k not in ("fo_edge", "fo_dst", "fo_cnt") and a.shape != cur.shape:
                 raise ValueError(f"checkpoint array planner.{k} has shape {a.shape}, expected {cur.shape}")
             setattr(self, k, a.astype(cur.dtype, copy=True))
         self._fo_index = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(self.fo_edge, self.fo_dst))}
+        if fresh_reach:
+            self.reach = self.reach_matrix()  # of the loaded counts

@@ -43,6 +43,7 @@ import numpy as np
 from brain import Agent, AgentConfig, GridSpec
 from hardware.errors import BadConfigError
 from server.cli import CliError
+from server.learner_flags import add_learner_arguments, continue_config, learner_options
 from server.persistence import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
@@ -321,8 +322,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fast", action="store_true", help="do not pace the simulation to the wall clock")
     p.add_argument("--grid", default=None, help='"5x5" (default), "13x3s", "7x7", "5x5x3"')
     p.add_argument("--ra", type=_positive_int, default=None, help="action radius r_a (default 1)")
-    p.add_argument("--chooser", choices=["ac", "acw0", "ra"], default=None,
-                   help="AC (default), AC with w=0, or random actions (Experiment 2)")
+    p.add_argument("--chooser", choices=["ac", "acw0", "ra", "mass", "conn"], default=None,
+                   help="AC (default), AC with w=0, random actions (Experiment 2), or section 6.2.3's mass / conn")
     p.add_argument("--no-generalize", dest="generalize", action="store_false", default=None,
                    help="the non-generalising hyperSOM (NGB)")
     p.add_argument("--transition-model", choices=["success", "full"], default=None)
@@ -336,6 +337,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plots", dest="plots", action="store_false", help="skip the PNG figures")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_learner_arguments(p)
     p.set_defaults(func=cmd_train)
 
 
@@ -354,7 +356,7 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
             cfg = AgentConfig(grid=grid, ra=args.ra or 1, dim_x=info.dim_x, seed=args.seed,
                               chooser=args.chooser or "ac",
                               generalize=True if args.generalize is None else args.generalize,
-                              transition_model=args.transition_model or "success")
+                              transition_model=args.transition_model or "success", **learner_options(args))
         except ValueError as exc:
             raise CliError(str(exc)) from exc
         return Agent(cfg), None
@@ -371,7 +373,7 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
         if v is not None and cfg_d.get(name) != v:
             log.info("--brain: %s changed from %r to %r", name, cfg_d.get(name), v)
             cfg_d[name] = v
-    agent_header = {**agent_header, "config": cfg_d}
+    agent_header = {**agent_header, "config": continue_config(cfg_d, args)}
     if GridSpec.parse(cfg_d["grid"]).n3 > 1 and not info.has_g3:
         raise CliError(f"{path} uses grid {cfg_d['grid']} with g3, but {info.name} has no leg servos for g3")
     try:

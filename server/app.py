@@ -77,6 +77,7 @@ class ConfigOut(BaseModel):
     viser_url: str | None
     t_move: float
     t_rest: float
+    learner: str
 
 
 # ------------------------------------------------------------------ commands
@@ -146,7 +147,8 @@ async def metrics(runtime: RuntimeDep, since: int = Query(-1, description="itera
 async def config(runtime: RuntimeDep, settings: SettingsDep) -> dict[str, Any]:
     return {"settings": settings.public(), "agent": runtime.agent_config,
             "robot": runtime.robot_identity(), "viser_url": runtime.viser_url,
-            "t_move": settings.t_move, "t_rest": settings.t_rest}
+            "t_move": settings.t_move, "t_rest": settings.t_rest,
+            "learner": runtime.agent_config.get("learner", "thesis")}
 
 
 # ------------------------------------------------------------------ websocket

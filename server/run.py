@@ -24,6 +24,7 @@ from hardware.errors import BadConfigError
 from hardware.robot import Robot, RobotInfo
 from server.app import create_app
 from server.cli import CliError
+from server.learner_flags import add_learner_arguments, with_learner
 from server.persistence import (
     CheckpointMismatchError,
     Resume,
@@ -64,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start paused (e.g. to place the robot), resume from the dashboard")
     p.add_argument("--no-viser", dest="viser", action="store_false", default=None, help="no 3D view")
     p.add_argument("--viser-port", type=int, default=None, metavar="PORT", help="port of the 3D view (default 8080)")
+    add_learner_arguments(p, chooser=True)
     p.set_defaults(func=cmd_run)
 
 
@@ -72,7 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                                "brain", "grid", "iterations", "seed", "viser", "paused",
                                                "viser_port")}
     try:
-        settings = load_settings(args.config, overrides)
+        settings = with_learner(load_settings(args.config, overrides), args)
         prepared = prepare(settings)
     except BadConfigError as exc:
         raise CliError(str(exc)) from exc

@@ -1,0 +1,57 @@
+"""Learner presets: the thesis's learner and the extended one (docs/algorithm.md, "Learner options").
+
+A learner is a set of AgentConfig option values. ``thesis`` is every option at the value that
+reproduces the thesis bit for bit; ``extended`` is the combination chosen by the ablation in
+docs/experiments/learner-ablation/. A config with any other option values is ``custom``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from brain.agent import AgentConfig
+
+# The options and their thesis values. chooser and transition_model are shared with the
+# thesis's own experiments (Experiment 2 varies the chooser), so only their extensions count.
+THESIS: dict[str, Any] = {
+    "edge_postures": False, "edge_threshold": 1.0, "sa_mass": False, "decay_start": False,
+    "ts_init": "once", "fail_value": "none",
+}
+EXTENSION_CHOOSERS = ("mass", "conn")
+EXTENDED: dict[str, Any] = {**THESIS, "decay_start": True}
+PRESETS: dict[str, dict[str, Any]] = {"thesis": THESIS, "extended": EXTENDED}
+EXTENDED_CHOOSER: str | None = None  # None: the chooser is not part of the preset
+
+
+def options_of(cfg: AgentConfig) -> dict[str, Any]:
+    return {k: getattr(cfg, k) for k in THESIS}
+
+
+def learner_name(cfg: AgentConfig) -> str:
+    opts = options_of(cfg)
+    if opts == THESIS and cfg.chooser not in EXTENSION_CHOOSERS and cfg.transition_model == "success":
+        return "thesis"
+    chooser_ok = EXTENDED_CHOOSER is None and cfg.chooser not in EXTENSION_CHOOSERS or cfg.chooser == EXTENDED_CHOOSER
+    if opts == EXTENDED and chooser_ok and cfg.transition_model == "success":
+        return "extended"
+    return "custom"
+
+
+def reconcile(ckpt: AgentConfig, want: AgentConfig) -> AgentConfig:
+    """The config to continue a checkpoint with when a run asks for the learner ``want``.
+
+    The same learner options: the checkpoint's config. A thesis checkpoint asked to continue
+    as another learner is converted (every option's state starts empty, see
+    ``Agent.from_state``). Any other mismatch is refused with one line.
+    """
+    a, b = options_of(ckpt), options_of(want)
+    same_chooser = ckpt.chooser == want.chooser or (ckpt.chooser not in EXTENSION_CHOOSERS
+                                                    and want.chooser not in EXTENSION_CHOOSERS)
+    if a == b and same_chooser:
+        return ckpt
+    if ckpt.learner == "thesis" and ckpt.transition_model == want.transition_model:
+        return dataclasses.replace(ckpt, **b, chooser=want.chooser if not same_chooser else ckpt.chooser)
+    diff = sorted(k for k in a if a[k] != b[k]) + ([] if same_chooser else ["chooser"])
+    raise ValueError(f"checkpoint was made by the {ckpt.learner} learner, this run uses the {want.learner} "
+                     f"learner (differs in {', '.join(diff)}); only thesis -> another learner converts")

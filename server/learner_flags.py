@@ -1,0 +1,87 @@
+"""The learner flags of ``curiosom train`` and ``curiosom run``, defined once.
+
+``--learner thesis|extended`` picks a preset (brain.learner); the per-option flags override it.
+``learner_options(args)`` gives the AgentConfig fields the flags ask for.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from brain.learner import PRESETS, THESIS, reconcile
+from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
+from server.cli import CliError
+
+DEFAULT_LEARNER = "thesis"  # what `curiosom run` and `curiosom train` use without --learner
+_FLAGS = ("edge_postures", "edge_threshold", "sa_mass", "decay_start", "ts_init", "fail_value")
+
+
+def _threshold(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from exc
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
+def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> None:
+    """The learner flags; ``chooser`` adds --chooser too (train has its own)."""
+    g = p.add_argument_group("learner (docs/algorithm.md, \"Learner options\")")
+    g.add_argument("--learner", choices=sorted(PRESETS), default=None,
+                   help=f"preset: the thesis's learner or the extended one (default {DEFAULT_LEARNER})")
+    if chooser:
+        g.add_argument("--chooser", choices=list(CHOOSERS), default=None, help="action chooser (default ac)")
+    g.add_argument("--edge-postures", action="store_true", default=None,
+                   help="L1: a posture per state-action, two-step execution")
+    g.add_argument("--edge-threshold", type=_threshold, default=None, metavar="M",
+                   help="L1: edge mass before its posture is used (default 1.0)")
+    g.add_argument("--sa-mass", action="store_true", default=None, help="L2: per-state-action mass")
+    g.add_argument("--decay-start", action="store_true", default=None,
+                   help="L3: a failure decays the start node too")
+    g.add_argument("--ts-init", choices=list(TS_INITS), default=None, help="L6: T(s_g) initiation")
+    g.add_argument("--fail-value", choices=list(FAIL_VALUES), default=None,
+                   help="L6: 'stay' keeps gamma V(s_i) for a failure in Q")
+
+
+def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Only the per-option flags that were given (the chooser is the command's own flag)."""
+    return {k: getattr(args, k) for k in _FLAGS if getattr(args, k, None) is not None}
+
+
+def learner_options(args: argparse.Namespace, default: bool = True) -> dict[str, Any]:
+    """AgentConfig fields: the preset (given, or the default one), then the explicit flags."""
+    name = args.learner or (DEFAULT_LEARNER if default else None)
+    base = dict(PRESETS[name]) if name is not None and (args.learner or name != "thesis") else {}
+    return {**base, **explicit_options(args)}
+
+
+def asked(args: argparse.Namespace) -> bool:
+    """Whether the command line named a learner or any learner option."""
+    return args.learner is not None or bool(explicit_options(args))
+
+
+def continue_config(cfg_d: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    """A checkpoint's agent config, reconciled with the learner the command line asks for."""
+    if not asked(args):
+        return cfg_d
+    from brain import AgentConfig
+
+    try:
+        ckpt = AgentConfig.from_dict(cfg_d)
+        want = AgentConfig.from_dict({**cfg_d, **{k: v for k, v in THESIS.items()}, **learner_options(args)})
+        return reconcile(ckpt, want).to_dict()
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def with_learner(settings: Any, args: argparse.Namespace) -> Any:
+    """Daemon settings with the learner flags merged into ``[agent]`` (flags win, then [agent])."""
+    default = {} if args.learner else learner_options(args, default=True)
+    given = {**(PRESETS[args.learner] if args.learner else {}), **explicit_options(args)}
+    if getattr(args, "chooser", None) is not None:
+        given["chooser"] = args.chooser
+    agent = {**default, **settings.agent, **given}
+    return settings.model_copy(update={"agent": agent})

@@ -1,0 +1,100 @@
+"""The learner flags on `curiosom train` and `curiosom run`, checkpoints and /api/config (issue 12)."""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from brain.learner import PRESETS
+from hardware.sim import CRAWLER_XML
+from server.cli import main as cli_main
+from server.learner_flags import add_learner_arguments, learner_options, with_learner
+from server.persistence import read_checkpoint
+from tests.fakes import daemon, settings_for
+
+
+def _cli(capsys: pytest.CaptureFixture, *args: str) -> subprocess.CompletedProcess:
+    code = cli_main(list(args))
+    cap = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, cap.out, cap.err)
+
+
+def _train(capsys, out: Path, *extra: str, iterations: int = 30) -> subprocess.CompletedProcess:
+    return _cli(capsys, "train", "--fast", "--iterations", str(iterations), "--seed", "2", "--model",
+                str(CRAWLER_XML), "--no-progress", "--no-plots", "--checkpoint-every", "0", "--out", str(out), *extra)
+
+
+def _one_error_line(p: subprocess.CompletedProcess, *words: str) -> None:
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, p.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def _agent_cfg(run: Path) -> dict:
+    return read_checkpoint(run / "brain.npz")[0]["agent"]["config"]
+
+
+def test_train_records_the_learner_and_converts_or_refuses(tmp_path: Path, capsys):
+    thesis = tmp_path / "thesis"
+    assert _train(capsys, thesis).returncode == 0
+    assert _agent_cfg(thesis)["learner"] == "thesis"
+    assert json.loads((thesis / "config.json").read_text())["agent"]["learner"] == "thesis"
+    ext = tmp_path / "ext"
+    assert _train(capsys, ext, "--brain", str(thesis), "--learner", "extended").returncode == 0
+    cfg = _agent_cfg(ext)
+    assert cfg["learner"] == "extended" and all(cfg[k] == v for k, v in PRESETS["extended"].items())
+    p = _train(capsys, tmp_path / "back", "--brain", str(ext), "--learner", "thesis")
+    _one_error_line(p, "extended learner", "thesis learner")
+    # No learner flag: a checkpoint continues as the learner it was made by.
+    same = tmp_path / "same"
+    assert _train(capsys, same, "--brain", str(ext)).returncode == 0
+    assert _agent_cfg(same)["learner"] == "extended"
+    assert not (tmp_path / "back").exists()
+
+
+def test_option_flags_and_their_bad_values(tmp_path: Path, capsys):
+    run = tmp_path / "opts"
+    p = _train(capsys, run, "--edge-postures", "--edge-threshold", "0.2", "--sa-mass", "--chooser", "conn",
+               "--ts-init", "per_neighbour", "--json", iterations=40)
+    assert p.returncode == 0, p.stderr
+    cfg = _agent_cfg(run)
+    assert (cfg["edge_postures"], cfg["edge_threshold"], cfg["sa_mass"], cfg["chooser"], cfg["ts_init"]) == (
+        True, 0.2, True, "conn", "per_neighbour") and cfg["learner"] == "custom"
+    arrays = read_checkpoint(run / "brain.npz")[1]
+    assert {"edge.x", "som.m_sa", "planner.reach"} <= set(arrays)
+    with pytest.raises(SystemExit) as exc:
+        _train(capsys, tmp_path / "a", "--edge-threshold", "-1")
+    assert exc.value.code == 2 and "--edge-threshold" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        _train(capsys, tmp_path / "b", "--learner", "best")
+    assert exc.value.code == 2 and "--learner" in capsys.readouterr().err
+    _one_error_line(_train(capsys, tmp_path / "c", "--fail-value", "stay", "--transition-model", "full"),
+                    "full model already")
+    assert not any((tmp_path / d).exists() for d in "abc")
+
+
+def _parse(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_learner_arguments(p, chooser=True)
+    return p.parse_args(list(argv))
+
+
+def test_run_flags_merge_into_agent_settings(tmp_path: Path):
+    s = settings_for(tmp_path, agent={"sa_mass": True, "chooser": "acw0"})
+    assert with_learner(s, _parse()).agent == {"sa_mass": True, "chooser": "acw0"}
+    merged = with_learner(s, _parse("--learner", "extended", "--chooser", "ra")).agent
+    assert merged == {**PRESETS["extended"], "chooser": "ra"}  # the flags win over [agent]
+    assert learner_options(_parse("--decay-start")) == {"decay_start": True}
+
+
+def test_api_config_says_which_learner_runs(tmp_path: Path):
+    with daemon(tmp_path / "a", paused=True, agent=dict(PRESETS["extended"])) as (client, _):
+        cfg = client.get("/api/config").json()
+        assert cfg["learner"] == "extended" and cfg["agent"]["learner"] == "extended"
+    with daemon(tmp_path / "b", paused=True) as (client, _):
+        assert client.get("/api/config").json()["learner"] == "thesis"

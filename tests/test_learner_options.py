@@ -1,0 +1,217 @@
+"""Each learner option of issue 12 does what docs/algorithm.md ("Learner options") says."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from brain import Agent, AgentConfig, Planner, make_space
+from brain.hypersom import HyperSOM
+from brain.learner import PRESETS, reconcile
+from tests.learner_golden import run
+
+ALL_ON = dict(edge_postures=True, edge_threshold=0.5, sa_mass=True, decay_start=True,
+              ts_init="per_neighbour", fail_value="stay", chooser="conn")
+
+
+def agent_at(cfg: AgentConfig, s: int) -> Agent:
+    """An agent whose first observation is in state s (g = the node's own coordinate)."""
+    a = Agent(cfg)
+    a.step(np.zeros(cfg.dim_x), a.space.g[s])
+    return a
+
+
+# -- L1: per-transition postures -----------------------------------------------------------
+def test_edge_posture_is_built_by_its_successes_and_decayed_by_its_failures():
+    cfg = AgentConfig(dim_x=3, edge_postures=True, edge_threshold=0.5)
+    a = agent_at(cfg, 12)
+    sp = a.space
+    res = a.step(np.full(3, 0.4), sp.g[a.pending[1]])  # arrive where it aimed: a success
+    e = sp.edge(res.prev_state, res.goal)
+    assert res.success and a.edges.m[e] == pytest.approx(res.m_prime)
+    assert np.allclose(a.edges.x[e], 0.4)
+    other = sp.edge(12, 13 if res.goal != 13 else 11)
+    assert a.edges.m[other] == 0  # only attempts at that transition build it
+    m_before = a.edges.m[e]
+    a.edges.record(res.prev_state, res.goal, 0, np.zeros(3), 0.9)  # a failure of e
+    assert a.edges.m[e] == pytest.approx(0.8 * m_before) and np.allclose(a.edges.x[e], 0.4)
+
+
+def test_two_step_execution_settles_on_the_node_posture_and_learns_nothing_from_it():
+    cfg = AgentConfig(dim_x=3, edge_postures=True, edge_threshold=0.0)
+    a = agent_at(cfg, 12)
+    sp = a.space
+    # Give every edge out of 12 an earned posture, so the next attempt uses one.
+    for e in sp.actions(12):
+        a.edges.x[e], a.edges.m[e] = 0.3, 5.0
+    a.discard_pending()
+    a.pending = None
+    res = a.step(np.zeros(3), sp.g[12])
+    assert a.pending_kind == "edge"
+    e = sp.edge(12, res.next_goal)
+    assert np.linalg.norm(res.x_target - 0.3) <= 1.0 / 6.0 * 3 * 5  # GetTarget around x_{12->g}
+    goal = res.next_goal
+    succ_before, tried_before = a.planner.succ.copy(), a.planner.tried.copy()
+    res2 = a.step(res.x_target, sp.g[goal])  # arrived: the next move is the second step
+    assert res2.success and res2.settle and res2.next_goal == goal
+    assert np.array_equal(res2.x_target, np.clip(a.som.x[goal], -1, 1))  # x_B itself, no noise
+    assert a.planner.tried[e] == tried_before[e] + 1
+    succ_mid = a.planner.succ.copy()
+    res3 = a.step(res2.x_target, sp.g[goal])
+    assert res3.prev_state is None and res3.success is None and not res3.settle
+    assert np.array_equal(a.planner.succ, succ_mid)  # the settle move is not an attempt
+    assert a.settles == 1 and a.metrics()["settle_moves"] == 1
+    assert not np.array_equal(succ_before, succ_mid)
+
+
+def test_edge_posture_is_used_only_once_earned():
+    cfg = AgentConfig(dim_x=3, edge_postures=True, edge_threshold=1.0)
+    a = agent_at(cfg, 12)
+    for e in a.space.actions(12):
+        a.edges.x[e], a.edges.m[e] = 0.3, 0.99  # just short of the threshold
+    a.pending = None
+    a.step(np.zeros(3), a.space.g[12])
+    assert a.pending_kind == "node"
+
+
+def test_goto_uses_the_edge_postures():
+    cfg = AgentConfig(dim_x=3, edge_postures=True, edge_threshold=0.0, goto_explore=False)
+    a = agent_at(cfg, 12)
+    for e in a.space.actions(12):
+        a.edges.x[e], a.edges.m[e] = 0.25, 5.0
+    a.pending = None
+    a.start_goto(13)
+    res = a.step(np.zeros(3), a.space.g[12])
+    assert res.mode == "goto" and np.allclose(res.x_target, 0.25)
+
+
+# -- L2: per-state-action mass --------------------------------------------------------------
+def test_failure_decays_only_the_failed_state_actions_share():
+    sp = make_space("5x5", 1)
+    som = HyperSOM(sp, 2, generalize=False, sa_mass=True)
+    som.update(np.zeros(2), 0.5, 12, 12, 11)  # arrived in 12 via 11 -> 12
+    som.update(np.zeros(2), 0.5, 12, 12, 13)  # and via 13 -> 12
+    e11, e13 = sp.edge(11, 12), sp.edge(13, 12)
+    assert som.m_sa[e11] == pytest.approx(0.5) and som.m_sa[e13] == pytest.approx(0.5)
+    assert np.allclose(som.m, som.m_free + np.bincount(sp.dst, som.m_sa, minlength=sp.n))
+    free12 = som.m_free[12]
+    som.update(np.zeros(2), 0.3, 7, 12, 11)  # 11 -> 12 failed (ended in 7)
+    assert som.m_sa[e11] == pytest.approx(0.4) and som.m_sa[e13] == pytest.approx(0.5)
+    assert som.m_free[12] == pytest.approx(0.8 * free12)
+    thesis = HyperSOM(sp, 2, generalize=False)
+    thesis.m[:] = 1.0
+    thesis.update(np.zeros(2), 0.3, 7, 12, 11)
+    assert thesis.m[12] == pytest.approx(0.8)  # the thesis decays the whole node
+
+
+# -- L3: decay the start node ----------------------------------------------------------------
+@pytest.mark.parametrize("sa_mass", [False, True])
+def test_failure_decays_the_start_node_too(sa_mass):
+    sp = make_space("5x5", 1)
+    som = HyperSOM(sp, 2, generalize=False, sa_mass=sa_mass, decay_start=True)
+    for s in (11, 12, 7):
+        som.update(np.zeros(2), 1.0, s, None)
+    if sa_mass:
+        som.load_sa(None, None)
+    som.update(np.zeros(2), 0.5, 7, 12, 11)  # 11 -> 12 failed, ended in 7
+    assert som.m[12] == pytest.approx(0.8) and som.m[11] == pytest.approx(0.8)
+    assert som.m[7] == pytest.approx(1.5)
+
+
+# -- L4 and L5: connectivity and mass choosers -------------------------------------------------
+def test_reach_matrix_is_the_best_path_probability():
+    sp = make_space("5x5", 1)
+    p = Planner(sp, chooser="conn")
+    rng = np.random.default_rng(0)
+    p.succ = np.where(p.init, rng.uniform(0.1, 5, sp.m), 0)
+    r = p.reach_matrix()
+    ps = p.p_success()
+    brute = np.eye(sp.n)
+    for _ in range(sp.n):  # Bellman-Ford in max-product
+        for e in np.flatnonzero(p.init & (sp.src != sp.dst)):
+            i, g = sp.src[e], sp.dst[e]
+            brute[i] = np.maximum(brute[i], ps[e] * brute[g])
+    assert np.allclose(r, brute)
+
+
+def test_connectivity_weight_rewards_a_bridge_more_than_a_self_loop():
+    sp = make_space("5x5", 1)
+    p = Planner(sp, chooser="conn")
+    for _ in range(3):
+        p.observe(12, 13, 13)
+        p.observe(12, 12, 12)
+    e_bridge, e_self = sp.edge(12, 13), sp.edge(12, 12)
+    assert p.w_sa[e_bridge] > 1.0 and p.w_sa[e_self] == 1.0
+    r = p.edge_rewards()
+    assert r[e_bridge] == pytest.approx(p.r_s[13] * p.r_sa[e_bridge] * p.w_sa[e_bridge])
+
+
+def test_mass_chooser_weighs_by_the_goals_change_of_success_probability():
+    a = agent_at(AgentConfig(dim_x=2, chooser="mass"), 12)
+    goal = a.pending[1]
+    before = a._rho(goal)
+    a.step(np.zeros(2), a.space.g[goal])
+    e = a.space.edge(12, goal)
+    assert a.planner.w_sa[e] == pytest.approx(1.0 + abs(a._rho(goal) - before))
+    assert a.planner.w_sa[e] > 1.0
+
+
+# -- L6: literal T(s_g) initiation and the value of a failure --------------------------------
+def test_ts_initiated_per_incoming_neighbour():
+    sp = make_space("5x5", 1)
+    p = Planner(sp, ts_init="per_neighbour")
+    k = np.bincount(sp.dst[sp.initiated0], minlength=sp.n)
+    assert np.array_equal(p.ts_succ, k) and np.array_equal(p.ts_fail, k)
+    assert k[12] == 9 and k[0] == 4  # a centre cell has 8 neighbours and itself, a corner 3
+    assert np.array_equal(Planner(sp).ts_succ, np.ones(sp.n))
+
+
+def test_failure_that_stays_keeps_gamma_v_of_the_start():
+    sp = make_space("5x5", 1)
+    p = Planner(sp, fail_value="stay")
+    reward = np.where(p.init, 0.1, 0.0)
+    v, q, _ = p.solve(reward, np.zeros(sp.n))
+    ps = p.p_success()
+    e = sp.edge(12, 13)
+    assert q[e] == pytest.approx(ps[e] * (0.1 + 0.9 * v[13]) + (1 - ps[e]) * 0.9 * v[12], rel=1e-5)
+    v0, _, _ = Planner(sp).solve(reward, np.zeros(sp.n))
+    assert np.all(v > v0)
+    with pytest.raises(ValueError, match="full model already"):
+        AgentConfig(fail_value="stay", transition_model="full")
+
+
+# -- checkpoints: the learner is recorded, converted or refused ------------------------------
+def test_every_option_on_saves_and_continues_bit_identically():
+    a = Agent(AgentConfig(dim_x=4, **ALL_ON))
+    run(a, steps=120, goto_at=1000)
+    header, arrays = a.to_state()
+    assert header["config"]["learner"] == "custom"
+    assert {"edge.x", "edge.m", "som.m_sa", "som.m_free", "planner.w_sa"} <= set(arrays)
+    b = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    ra, rb = run(a, steps=60, goto_at=1000), run(b, steps=60, goto_at=1000)
+    for k in ra:
+        assert np.array_equal(ra[k], rb[k]), k
+
+
+def test_thesis_checkpoint_converts_and_other_learners_are_refused():
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=60, goto_at=1000)
+    h, arr = thesis.to_state()
+    ext = AgentConfig(dim_x=4, **PRESETS["extended"])
+    conv = Agent.from_state(h, arr, expect=ext)
+    assert conv.config.learner == "extended"
+    assert np.array_equal(conv.som.m, thesis.som.m) and np.array_equal(conv.planner.succ, thesis.planner.succ)
+    run(conv, steps=30, goto_at=1000)  # it learns on as the extended learner
+    h2, arr2 = conv.to_state()
+    with pytest.raises(ValueError, match="made by the extended learner, this run uses the thesis learner"):
+        Agent.from_state(h2, arr2, expect=AgentConfig(dim_x=4))
+    assert reconcile(conv.config, conv.config) is conv.config
+
+
+def test_sa_mass_conversion_keeps_every_node_mass():
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=60, goto_at=1000)
+    h, arr = thesis.to_state()
+    conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, sa_mass=True, edge_postures=True))
+    assert np.allclose(conv.som.m, thesis.som.m) and np.array_equal(conv.edges.m, np.zeros(conv.space.m))

@@ -1,0 +1,40 @@
+"""With every learner option off the brain is today's, bit for bit (issue 12).
+
+The golden file was written by tests/learner_golden.py from the brain before the options existed.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from brain import Agent, AgentConfig
+from brain.learner import PRESETS
+from tests.learner_golden import GOLDEN, SCENARIOS, produce, run
+
+
+@pytest.fixture(scope="module")
+def golden() -> dict[str, np.ndarray]:
+    with np.load(GOLDEN) as d:
+        return {k: d[k] for k in d.files}
+
+
+def test_thesis_learner_reproduces_the_unmodified_brain(golden):
+    now = produce()
+    assert sorted(now) == sorted(golden)  # no option array appears in a thesis checkpoint
+    for key in golden:
+        assert np.array_equal(now[key], golden[key]), key
+
+
+def test_the_thesis_preset_is_the_same_run(golden):
+    now = produce(**PRESETS["thesis"])
+    for key in golden:
+        assert np.array_equal(now[key], golden[key]), key
+
+
+@pytest.mark.parametrize("option", [dict(decay_start=True), dict(sa_mass=True), dict(edge_postures=True),
+                                    dict(ts_init="per_neighbour"), dict(fail_value="stay"), dict(chooser="conn")])
+def test_each_option_changes_the_run(golden, option):
+    """The golden scenario is sensitive: every option moves it away from the thesis."""
+    agent = Agent(AgentConfig(**{**SCENARIOS["ac"], **option}))  # type: ignore[arg-type]
+    now = run(agent)
+    assert not np.array_equal(now["postures"], golden["ac/postures"])
