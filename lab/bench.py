@@ -35,8 +35,14 @@ class ToyBody:
         return t, float(np.tanh(self.b @ x))
 
 
-def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0) -> dict[str, Any]:
-    agent = Agent(AgentConfig(grid=grid, ra=ra, dim_x=18, seed=seed))
+# Every learner option of issue 12 at once (docs/algorithm.md, "Learner options").
+ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
+                                   fail_value="stay", chooser="conn")
+
+
+def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0,
+                     options: dict[str, Any] | None = None) -> dict[str, Any]:
+    agent = Agent(AgentConfig(grid=grid, ra=ra, dim_x=18, seed=seed, **(options or {})))
     body = ToyBody(18, seed)
     x = np.zeros(18)
     times, sweeps = [], []
@@ -72,8 +78,10 @@ def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str, str]]) -> str:
 
 def _brain_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
-    rows = [bench_brain_case(g, ra, seconds=args.seconds)
-            for g, ra in tqdm(BRAIN_CASES, desc="bench brain", unit="grid", disable=args.json)]
+    opts = ALL_OPTIONS if args.all_options else None
+    cases = [c for c in BRAIN_CASES if not opts or c[0] in ("5x5", "13x3s", "5x5x3", "7x7")]  # N <= 100
+    rows = [bench_brain_case(g, ra, seconds=args.seconds, options=opts)
+            for g, ra in tqdm(cases, desc="bench brain", unit="grid", disable=args.json)]
     if args.json:
         print(json.dumps({"machine": platform.processor() or platform.machine(), "cases": rows}))
     else:
@@ -90,6 +98,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = bsub.add_parser("brain", help="cost of one full step with 18 direct dimensions")
     b.add_argument("--json", action="store_true")
     b.add_argument("--seconds", type=float, default=2.0, help="timed seconds per grid")
+    b.add_argument("--all-options", action="store_true",
+                   help="every learner option on (issue 12), on the grids with N <= 100")
     b.set_defaults(func=_brain_cmd)
     try:
         import lab.bench_sim as bench_sim

@@ -98,3 +98,26 @@ def test_api_config_says_which_learner_runs(tmp_path: Path):
         assert cfg["learner"] == "extended" and cfg["agent"]["learner"] == "extended"
     with daemon(tmp_path / "b", paused=True) as (client, _):
         assert client.get("/api/config").json()["learner"] == "thesis"
+
+
+def test_daemon_learns_with_every_option_and_resumes_its_checkpoint(tmp_path: Path):
+    import time
+
+    from tests.test_learner_options import ALL_ON
+
+    opts = {**ALL_ON, "edge_threshold": 0.0}  # every arrival earns its edge: settle moves happen early
+    auth = {"Authorization": "Bearer " + "t" * 32}
+    with daemon(tmp_path, paused=True, agent=opts) as (client, runtime):
+        assert client.post("/api/resume", headers=auth).json()["mode"] == "learning"
+        end = time.monotonic() + 60
+        while runtime.agent.settles < 1 or runtime.agent.iteration < 12:
+            assert time.monotonic() < end, "no settle move within 60 s"
+            time.sleep(0.05)
+        client.post("/api/pause", headers=auth)
+        assert client.post("/api/checkpoint", headers=auth).status_code == 200
+        it = runtime.agent.iteration
+    with daemon(tmp_path, paused=True, agent=opts) as (client, runtime):
+        assert runtime.agent.iteration >= it and runtime.agent.config.learner == "custom"
+    with pytest.raises(Exception, match="learner"):
+        with daemon(tmp_path, paused=True):  # the thesis learner may not continue it
+            pass
