@@ -280,6 +280,7 @@ class Planner:
         """
         p = self.p_success()
         allowed = self.init
+        stay = self.model == "success" and self.fail_value == "stay"
         v = v0.copy()
         q = np.zeros_like(p)
         sweeps = 0
@@ -287,14 +288,21 @@ class Planner:
             q = p * (reward + self.gamma * v[self.dst])
             if self.model == "full":
                 q += self.gamma * self._fail_term(v)
-            elif self.fail_value == "stay":
-                q += (1.0 - p) * self.gamma * v[self.src]  # a failure is taken to stay in s_i
+            elif stay:
+                q /= 1.0 - (1.0 - p) * self.gamma  # see below: same fixed point, faster sweeps
             q[~allowed] = -np.inf
             v_new = np.maximum.reduceat(q, self.starts)
             delta = float(np.max(np.abs(v_new - v)))
             v = v_new
             if delta <= self.vi_tol * max(float(np.max(np.abs(v))), 1e-12):
                 break
+        if stay:
+            # L6b: Q = P (R + gamma V(s_g)) + (1 - P) gamma V(s_i). Its fixed point in V is that of
+            # Q' = P (R + gamma V(s_g)) / (1 - (1 - P) gamma), the value of retrying until success
+            # (an action is the max of one iff it is the max of the other), which contracts by
+            # gamma P / (1 - (1 - P) gamma) < gamma per sweep; the literal Q is returned.
+            q = p * (reward + self.gamma * v[self.dst]) + (1.0 - p) * self.gamma * v[self.src]
+            q[~allowed] = -np.inf
         return v, q, sweeps
 
     def update_values(self) -> None:

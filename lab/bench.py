@@ -45,19 +45,20 @@ def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20,
     agent = Agent(AgentConfig(grid=grid, ra=ra, dim_x=18, seed=seed, **(options or {})))
     body = ToyBody(18, seed)
     x = np.zeros(18)
-    times, sweeps = [], []
+    times, sweeps, cpu = [], [], []
     deadline = None
     step = 0
     while True:
         tilt, g3 = body(x)
         g = agent.space.global_from_sensors(tilt, g3)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = agent.step(x, g)  # train, plan, target: the whole step
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         x = res.x_target
         step += 1
         if step > warmup:
             times.append(dt)
+            cpu.append(dc)
             sweeps.append(agent.planner.sweeps_last)
             if deadline is None:
                 deadline = time.perf_counter() + seconds
@@ -66,7 +67,9 @@ def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20,
     t = np.array(times) * 1e3
     return {"grid": grid, "ra": ra, "n": agent.space.n, "m": agent.space.m, "steps": len(times),
             "ms_mean": float(t.mean()), "ms_median": float(np.median(t)), "ms_p95": float(np.percentile(t, 95)),
-            "sweeps_mean": float(np.mean(sweeps)), "us_per_sa": float(t.mean() * 1e3 / agent.space.m)}
+            "sweeps_mean": float(np.mean(sweeps)), "us_per_sa": float(t.mean() * 1e3 / agent.space.m),
+            # CPU time of this process per step: what the step costs on a machine shared with others
+            "cpu_ms_mean": float(np.mean(cpu) * 1e3)}
 
 
 def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str, str]]) -> str:
@@ -88,7 +91,7 @@ def _brain_cmd(args: argparse.Namespace) -> int:
         print(_table(rows, [("grid", "grid", ""), ("ra", "r_a", "d"), ("n", "N", "d"), ("m", "M", "d"),
                             ("ms_mean", "ms/step mean", ".3f"), ("ms_median", "median", ".3f"),
                             ("ms_p95", "p95", ".3f"), ("sweeps_mean", "VI sweeps", ".1f"),
-                            ("us_per_sa", "µs per state-action", ".3f")]))
+                            ("us_per_sa", "µs per state-action", ".3f"), ("cpu_ms_mean", "CPU ms/step", ".3f")]))
     return 0
 
 
