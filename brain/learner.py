@@ -19,7 +19,7 @@ THESIS: dict[str, Any] = {
     "ts_init": "once", "fail_value": "none",
 }
 EXTENSION_CHOOSERS = ("mass", "conn")
-EXTENDED: dict[str, Any] = {**THESIS, "decay_start": True}
+EXTENDED: dict[str, Any] = {**THESIS, "fail_value": "stay"}  # chosen on seeds 0-3, docs/experiments/learner-ablation
 PRESETS: dict[str, dict[str, Any]] = {"thesis": THESIS, "extended": EXTENDED}
 EXTENDED_CHOOSER: str | None = None  # None: the chooser is not part of the preset
 
