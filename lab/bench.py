@@ -36,23 +36,30 @@ class ToyBody:
         return t, float(np.tanh(self.b @ x))
 
 
-def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0) -> dict[str, Any]:
-    agent = Agent(AgentConfig(grid=grid, ra=ra, dim_x=18, seed=seed))
+# Every learner option of issue 12 at once (docs/algorithm.md, "Learner options").
+ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
+                                   fail_value="stay", chooser="conn")
+
+
+def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0,
+                     options: dict[str, Any] | None = None) -> dict[str, Any]:
+    agent = Agent(AgentConfig(grid=grid, ra=ra, dim_x=18, seed=seed, **(options or {})))
     body = ToyBody(18, seed)
     x = np.zeros(18)
-    times, sweeps = [], []
+    times, sweeps, cpu = [], [], []
     deadline = None
     step = 0
     while True:
         tilt, g3 = body(x)
         g = agent.space.global_from_sensors(tilt, g3)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = agent.step(x, g)  # train, plan, target: the whole step
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         x = res.x_target
         step += 1
         if step > warmup:
             times.append(dt)
+            cpu.append(dc)
             sweeps.append(agent.planner.sweeps_last)
             if deadline is None:
                 deadline = time.perf_counter() + seconds
@@ -61,7 +68,9 @@ def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20,
     t = np.array(times) * 1e3
     return {"grid": grid, "ra": ra, "n": agent.space.n, "m": agent.space.m, "steps": len(times),
             "ms_mean": float(t.mean()), "ms_median": float(np.median(t)), "ms_p95": float(np.percentile(t, 95)),
-            "sweeps_mean": float(np.mean(sweeps)), "us_per_sa": float(t.mean() * 1e3 / agent.space.m)}
+            "sweeps_mean": float(np.mean(sweeps)), "us_per_sa": float(t.mean() * 1e3 / agent.space.m),
+            # CPU time of this process per step: what the step costs on a machine shared with others
+            "cpu_ms_mean": float(np.mean(cpu) * 1e3)}
 
 
 def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str, str]]) -> str:
@@ -73,15 +82,17 @@ def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str, str]]) -> str:
 
 def _brain_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
-    rows = [bench_brain_case(g, ra, seconds=args.seconds)
-            for g, ra in tqdm(BRAIN_CASES, desc="bench brain", unit="grid", disable=args.json)]
+    opts = ALL_OPTIONS if args.all_options else None
+    cases = [c for c in BRAIN_CASES if not opts or c[0] in ("5x5", "13x3s", "5x5x3", "7x7")]  # N <= 100
+    rows = [bench_brain_case(g, ra, seconds=args.seconds, options=opts)
+            for g, ra in tqdm(cases, desc="bench brain", unit="grid", disable=args.json)]
     if args.json:
         print(json.dumps({"machine": platform.processor() or platform.machine(), "cases": rows}))
     else:
         print(_table(rows, [("grid", "grid", ""), ("ra", "r_a", "d"), ("n", "N", "d"), ("m", "M", "d"),
                             ("ms_mean", "ms/step mean", ".3f"), ("ms_median", "median", ".3f"),
                             ("ms_p95", "p95", ".3f"), ("sweeps_mean", "VI sweeps", ".1f"),
-                            ("us_per_sa", "µs per state-action", ".3f")]))
+                            ("us_per_sa", "µs per state-action", ".3f"), ("cpu_ms_mean", "CPU ms/step", ".3f")]))
     return 0
 
 
@@ -92,6 +103,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = bsub.add_parser("brain", help="cost of one full step with 18 direct dimensions")
     b.add_argument("--json", action="store_true")
     b.add_argument("--seconds", type=float, default=2.0, help="timed seconds per grid")
+    b.add_argument("--all-options", action="store_true",
+                   help="every learner option on (issue 12), on the grids with N <= 100")
     b.set_defaults(func=_brain_cmd)
     try:
         import lab.bench_sim as bench_sim

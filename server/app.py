@@ -121,6 +121,7 @@ class ConfigOut(BaseModel):
     viser_url: str | None
     t_move: float
     t_rest: float
+    learner: str
 
 
 # ------------------------------------------------------------------ commands
@@ -218,7 +219,8 @@ def _metrics_page(runtime: Runtime, since: int, limit: int) -> bytes:
 async def config(runtime: RuntimeDep, settings: SettingsDep) -> dict[str, Any]:
     return {"settings": settings.public(), "agent": runtime.agent_config,
             "robot": runtime.robot_identity(), "viser_url": VIEW_PATH if runtime.viser_url else None,
-            "t_move": settings.t_move, "t_rest": settings.t_rest}
+            "t_move": settings.t_move, "t_rest": settings.t_rest,
+            "learner": runtime.agent_config.get("learner", "thesis")}
 
 
 # ------------------------------------------------------------------ websocket
