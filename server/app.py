@@ -16,6 +16,7 @@ from fastapi import APIRouter, FastAPI, HTTPException, Query, WebSocket, WebSock
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ValidationError
 
+from server.api_history import router as history_router
 from server.commands import Command, GotoBody, Strict, run_command
 from server.deps import Authorized, RuntimeDep, SettingsDep, origin_allowed, token_ok
 from server.persistence import dumps
@@ -253,6 +254,7 @@ def create_app(runtime: Runtime, settings: Settings, web_dir: Path | None = WEB_
     app.state.runtime = runtime
     app.state.settings = settings
     app.include_router(api)
+    app.include_router(history_router)  # read-only: events, runs, export, go-to preview
     app.include_router(ws_router)
     if web_dir is not None and web_dir.is_dir():
         # Mounted last so /api and /ws win; html=True serves index.html at /.
