@@ -11,10 +11,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import socket
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -53,14 +55,23 @@ def browser():
         b.close()
 
 
+@contextlib.contextmanager
+def new_page(browser: Any, width: int = 1500, height: int = 1000, **ctx_options: Any) -> Iterator[Any]:
+    """A page in a fresh browser context; ``page.errors`` collects its console errors."""
+    ctx = browser.new_context(viewport={"width": width, "height": height}, **ctx_options)
+    pg = ctx.new_page()
+    pg.errors = collect_errors(pg)
+    try:
+        yield pg
+    finally:
+        ctx.close()
+
+
 @pytest.fixture
 def page(browser):
     """A fresh browser context and page; ``page.errors`` collects its console errors."""
-    ctx = browser.new_context(viewport={"width": 1500, "height": 1000})
-    pg = ctx.new_page()
-    pg.errors = collect_errors(pg)
-    yield pg
-    ctx.close()
+    with new_page(browser) as pg:
+        yield pg
 
 
 def open_live(page: Any, url: str, token: str | None, min_iteration: int = 1, timeout: float = 15000) -> None:
@@ -230,6 +241,11 @@ class FakeDaemon:
         self.metric_queries: list[int] = []
         self.ws_tokens: list[str | None] = []
         self.accept_ws = True
+        self.p_reach: dict[int, float] = {}  # per go-to target; 0.5 where not given
+        self.goto_max_steps = 30
+        self.viser_loads = 0  # GET /viser-stub: how often the page (re)loaded its 3D view
+        self.events: list[dict[str, Any]] = []  # the event log, oldest first
+        self.started = time.time()
         self._clients: set[Any] = set()
         self._lock = threading.Lock()
         self.app = self._build_app()
@@ -252,17 +268,25 @@ class FakeDaemon:
         with self._lock:
             self.iteration += 1
             prev = self.state
-            success = bool(self.rng.random() < 0.6)
-            self.state = self.goal if success else int(self.rng.integers(self.n))
+            p_success = self.p_reach.get(self.goal, 0.5) if self.goto and not self.goto.get("done") else 0.6
+            success = bool(self.rng.random() < p_success)
+            # a failed attempt ends anywhere but at its goal
+            self.state = self.goal if success else int((self.goal + self.rng.integers(1, self.n)) % self.n)
             self.mass[self.state] += 1.0
             self.mass *= 0.995
             self.v_s = 0.9 * self.v_s + 0.1 * self.rng.uniform(0, 1, self.n) / (1 + self.mass)
             tried = self.goal
-            if self.goto is not None:
+            if self.goto is not None and not self.goto.get("done"):
                 self.goto["steps"] += 1
                 self.goal = self.goto["target"]
                 if self.state == self.goto["target"]:
-                    self.goto["reached"] = True
+                    self.goto["reached"] = self.goto["done"] = True
+                elif self.goto["steps"] >= self.goto["max_steps"]:
+                    self.goto["done"] = True
+                if self.goto["done"]:  # like the runtime: stay there, paused
+                    self.mode = "paused"
+                    self._event("goto", f"target {self.goto['target']} ended: "
+                                + ("reached" if self.goto["reached"] else "step limit"))
             else:
                 self.goal = int(np.argmax(self.v_s))
                 if self.goal == self.state:
@@ -276,8 +300,8 @@ class FakeDaemon:
             self.metrics.append(met)
             return {"type": "iteration", "iteration": self.iteration, "state": self.state, "prev_state": prev,
                     "goal": tried, "next_goal": self.goal, "success": success,
-                    "mode": "goto" if self.goto else "learn", "maps": self.maps(),
-                    "metrics": met}
+                    "mode": self.mode, "attempt_mode": "goto" if self.goto else "learn",
+                    "goto": dict(self.goto) if self.goto else None, "maps": self.maps(), "metrics": met}
 
     def _live(self, t: float) -> dict[str, Any]:
         s = self.geometry["states"][self.state]
@@ -318,9 +342,27 @@ class FakeDaemon:
         await asyncio.sleep(refuse_for)
         self.accept_ws = True
 
+    def _event(self, kind: str, detail: str = "") -> None:
+        self.events.append({"id": len(self.events) + 1, "time": time.time(), "kind": kind, "detail": detail})
+
+    def _target(self, body: dict[str, Any]) -> int:
+        if "state" in body:
+            return int(body["state"])
+        if "posture" in body:
+            return self._posture_state(body["posture"])
+        raise ValueError("goto needs state, k or posture")
+
+    def preview(self, body: dict[str, Any]) -> dict[str, Any]:
+        target = self._target(body)
+        p = self.p_reach.get(target, 0.5)
+        return {"target": target, "posture": body.get("posture"), "from": self.state, "p_reach": p,
+                "max_steps": self.goto_max_steps, "visited": p > 0, "reachable": p >= 0.25}
+
     # -- commands, shared by REST and websocket
     def _command(self, cmd: str, body: dict[str, Any]) -> dict[str, Any]:
         with self._lock:
+            if cmd not in ("checkpoint", "goto"):
+                self._event(cmd)
             if cmd == "pause":
                 self.mode = "paused"
             elif cmd == "resume":
@@ -333,16 +375,14 @@ class FakeDaemon:
                 if body.get("cancel"):
                     self.mode, self.goto = "learning", None
                 else:
-                    if "state" in body:
-                        target = int(body["state"])
-                    elif "posture" in body:
-                        target = self._posture_state(body["posture"])
-                    else:
-                        raise ValueError("goto needs state, k or posture")
+                    target = self._target(body)
+                    p = self.p_reach.get(target, 0.5)
                     self.mode = "goto"
-                    self.goto = {"target": target, "reached": False, "reachable": True, "steps": 0}
+                    self.goto = {"target": target, "reached": False, "done": False, "reachable": p >= 0.25,
+                                 "p_reach": p, "steps": 0, "max_steps": int(body.get("max_steps", self.goto_max_steps))}
                     if "posture" in body:
                         self.goto["posture"] = body["posture"]
+                    self._event("goto", f"target {target}")
             return {"ok": True, "mode": self.mode}
 
     def _posture_state(self, name: str) -> int:
@@ -402,6 +442,28 @@ class FakeDaemon:
             rows = [m for m in daemon.metrics if m["iteration"] > since]
             return {"metrics": rows[:min(limit, daemon.metrics_limit)]}
 
+        @app.get("/api/goto/preview")
+        async def goto_preview(state: int | None = None, posture: str | None = None) -> dict[str, Any]:
+            return daemon.preview({"state": state} if state is not None else {"posture": posture})
+
+        @app.get("/api/events")
+        async def events(limit: int = 200) -> dict[str, Any]:
+            return {"events": daemon.events[::-1][:limit], "next": None}
+
+        @app.get("/api/runs")
+        async def runs() -> dict[str, Any]:
+            first = daemon.metrics[0]["iteration"] if daemon.metrics else None
+            return {"runs": [{"name": "current", "iterations": len(daemon.metrics), "first": first,
+                              "last": daemon.iteration or None, "started": daemon.started if first else None,
+                              "ended": time.time() if first else None, "grid": daemon.geometry["kind"]}]}
+
+        @app.get("/viser-stub")
+        async def viser_stub() -> Any:
+            from fastapi.responses import HTMLResponse  # noqa: PLC0415
+
+            daemon.viser_loads += 1
+            return HTMLResponse("<!doctype html><title>3D</title><p>3D view stub</p>")
+
         @app.get("/api/config")
         async def config() -> dict[str, Any]:
             return {"viser_url": daemon.viser_url, "grid": daemon.geometry["kind"]}
@@ -413,6 +475,10 @@ class FakeDaemon:
                 return
             await websocket.accept()
             daemon.ws_tokens.append(websocket.query_params.get("token"))
+            given = websocket.query_params.get("token")
+            if given is not None and given != daemon.token:  # as server/app.py: after accept, 1008
+                await websocket.close(code=1008, reason="wrong token")
+                return
             await websocket.send_json({"type": "hello", "status": daemon.status(),
                                        "geometry": daemon.geometry, "maps": daemon.maps()})
             daemon._clients.add(websocket)

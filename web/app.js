@@ -19,7 +19,6 @@
   const SNAPSHOT_AT = [50, 100, 200, 500, 1000, 2000, 5000, 10000, 20000, 50000, 100000];
 
   const S = {
-    token: null,
     geometry: null,
     maps: null, // {mass, v_s, p_fail}
     mapsIteration: null,
@@ -31,6 +30,14 @@
     snapshots: [], // [{iteration, hist}]
     lastMessageAt: 0,
     connected: false,
+    messages: 0, // websocket messages handled (but live samples)
+    liveFrom: null, // the first iteration the current socket delivered
+    everLive: false, // a socket has said hello since the page was opened
+    lostAt: null, // performance.now() when the socket was lost, null while live
+    token: null,
+    tokenConfirmed: false,
+    aimShown: false, // the aimed-at goal is drawn (not while paused: nothing is aimed at)
+    config: null, // GET /api/config
     chartsDirty: true,
   };
 
@@ -273,7 +280,7 @@
       const [lo, hi] = valueRange(this.key, values);
       const stateIdx = S.status.state;
       const goalIdx = isNum(S.nextGoal) ? S.nextGoal : S.status.goal;
-      const target = S.status.goto && isNum(S.status.goto.target) ? S.status.goto.target : null;
+      const target = gotoOutcome(S.status.goto) === "running" ? S.status.goto.target : null;
       this.canvases.forEach((canvas, layer) => {
         const { ctx, w } = fitCanvas(canvas);
         const F = this.frame(w);
@@ -350,7 +357,7 @@
         const cState = css.getPropertyValue("--state").trim() || "#34e0ff";
         const cGoal = css.getPropertyValue("--goal").trim() || "#ff9f1c";
         const cTarget = css.getPropertyValue("--target").trim() || "#ff4fd8";
-        const sGoal = isNum(goalIdx) && goalIdx !== stateIdx ? outline(goalIdx, cGoal, [6, 4], 2.5) : null;
+        const sGoal = S.aimShown && isNum(goalIdx) && goalIdx !== stateIdx ? outline(goalIdx, cGoal, [6, 4], 2.5) : null;
         if (isNum(target)) outline(target, cTarget, [2, 3], 2.5);
         const sState = isNum(stateIdx) ? outline(stateIdx, cState, [], 3) : null;
         if (sState && sGoal) arrow(ctx, F.X(sState.point[0]), F.Y(sState.point[1]), F.X(sGoal.point[0]), F.Y(sGoal.point[1]), cGoal);
@@ -399,7 +406,7 @@
 
         canvas.dataset.iteration = String(S.mapsIteration ?? "");
         canvas.dataset.state = String(stateIdx ?? "");
-        canvas.dataset.goal = String(goalIdx ?? "");
+        canvas.dataset.goal = S.aimShown ? String(goalIdx ?? "") : "";
       });
       this.draws++;
       this.figure.dataset.draws = String(this.draws);
@@ -489,14 +496,25 @@
   function hideTooltip() { tooltip.hidden = true; }
 
   // ------------------------------------------------------------------ charts
-  function niceTicks(lo, hi, n) {
+  // Round tick values over [lo, hi]. With cover, the ticks reach past both ends (a value axis
+  // must show its largest value under a tick); without, they stay inside (the iteration axis).
+  function niceTicks(lo, hi, n, cover = false, integer = false) {
     if (!(hi > lo)) hi = lo + 1;
     const step0 = (hi - lo) / Math.max(1, n);
     const mag = Math.pow(10, Math.floor(Math.log10(step0)));
-    const step = [1, 2, 2.5, 5, 10].map((f) => f * mag).find((s) => s >= step0) || 10 * mag;
+    let step = [1, 2, 2.5, 5, 10].map((f) => f * mag).find((s) => s >= step0) || 10 * mag;
+    if (integer) step = Math.max(1, Math.round(step));
+    const first = (cover ? Math.floor(lo / step) : Math.ceil(lo / step)) * step;
+    const last = cover ? Math.ceil(hi / step - 1e-9) * step : hi;
     const ticks = [];
-    for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) ticks.push(Math.abs(v) < step * 1e-9 ? 0 : v);
+    for (let v = first; v <= last + step * 1e-9; v += step) ticks.push(Math.abs(v) < step * 1e-9 ? 0 : v);
     return ticks;
+  }
+  // A tick label centred on x but kept inside [left, right] (the last one used to be clipped).
+  function tickLabel(ctx, text, x, y, left, right) {
+    const w = ctx.measureText(text).width;
+    ctx.textAlign = "left";
+    ctx.fillText(text, Math.max(left, Math.min(right - w, x - w / 2)), y);
   }
 
   // A line chart over iterations. Points are binned per pixel column: the mean is drawn as the
@@ -538,7 +556,7 @@
       if (isNum(this.opts.yMin)) y0 = Math.min(y0, this.opts.yMin);
       if (isNum(this.opts.yMax)) y1 = Math.max(y1, this.opts.yMax);
       if (y1 - y0 < 1e-12) { y1 = y0 + 1; }
-      const yt = niceTicks(y0, y1, 4);
+      const yt = niceTicks(y0, y1, 4, true);
       y0 = Math.min(y0, yt[0]); y1 = Math.max(y1, yt[yt.length - 1]);
       const X = (i) => L + ((i - x0) / (x1 - x0)) * pw;
       const Y = (v) => T + (1 - (v - y0) / (y1 - y0)) * ph;
@@ -556,10 +574,10 @@
       }
       ctx.textAlign = "center";
       ctx.textBaseline = "top";
-      for (const v of niceTicks(x0, x1, Math.max(3, Math.floor(pw / 60)))) {
+      for (const v of niceTicks(x0, x1, Math.max(3, Math.floor(pw / 60)), false, true)) {
         const x = Math.round(X(v)) + 0.5;
         ctx.beginPath(); ctx.moveTo(x, T + ph); ctx.lineTo(x, T + ph + 4); ctx.stroke();
-        ctx.fillText(fmt(v, 4), x, T + ph + 6);
+        tickLabel(ctx, fmt(v, 4), x, T + ph + 6, 0, w);
       }
 
       // Binned series.
@@ -666,8 +684,10 @@
     }
     const shown = S.snapshots.slice(-4);
     const ymax = Math.max(1, ...now, ...shown.flatMap((s) => s.hist));
-    const yt = niceTicks(0, ymax, 4);
+    // Headroom over the tallest bar for the legend, and ticks that cover it.
+    const yt = niceTicks(0, ymax * 1.15, 4, true, true);
     const top = yt[yt.length - 1];
+    canvas.dataset.yticks = yt.join(",");
     const Y = (v) => T + (1 - v / top) * ph;
     const bw = pw / HIST_BINS;
     ctx.strokeStyle = "#2a3040"; ctx.fillStyle = "#8791a5"; ctx.textAlign = "right"; ctx.textBaseline = "middle";
@@ -677,7 +697,7 @@
       ctx.fillText(String(v), L - 5, y);
     }
     ctx.textAlign = "center"; ctx.textBaseline = "top";
-    for (let i = 0; i <= HIST_BINS; i += 2) ctx.fillText(`${i * 10}%`, L + i * bw, T + ph + 6);
+    for (let i = 0; i <= HIST_BINS; i += 2) tickLabel(ctx, `${i * 10}%`, L + i * bw, T + ph + 6, 0, w);
     ctx.fillStyle = "#5fb3f9aa";
     now.forEach((c, i) => { if (c) ctx.fillRect(L + i * bw + 2, Y(c), bw - 4, T + ph - Y(c)); });
     const greys = ["#6b7385", "#8c94a6", "#b0b7c6", "#d6dbe4"];
@@ -751,6 +771,30 @@
     if (!MODES.has(mode)) return;
     S.status.mode = mode;
   }
+  // Offline: the socket is lost. Then nothing the page shows is current, so the badge says
+  // so, a banner explains, and every control is off until the daemon is back.
+  function isOffline() {
+    return !S.connected && S.lostAt !== null;
+  }
+  const CONTROLS = ["#btn-pause", "#btn-resume", "#btn-goto", "#btn-cancel-goto", "#btn-checkpoint", "#btn-stop", "#posture"];
+  function renderOffline() {
+    const off = isOffline();
+    document.body.classList.toggle("offline", off);
+    $("#offline-banner").hidden = !off;
+    if (off) {
+      document.body.dataset.mode = "offline";
+      $("#mode").textContent = "offline";
+      for (const sel of CONTROLS) $(sel).disabled = true;
+    }
+  }
+  // How a go-to ended (or that it runs), for the top bar's text and colour.
+  function gotoOutcome(g) {
+    if (!g || !isNum(g.target)) return null;
+    if (g.reached) return "reached";
+    if (g.cancelled) return "cancelled";
+    if (g.done) return "failed";
+    return "running";
+  }
   function renderStatus() {
     const st = S.status;
     const mode = st.mode || "unknown";
@@ -759,24 +803,36 @@
     $("#iteration").textContent = isNum(st.iteration) ? String(st.iteration) : "—";
     document.body.dataset.iteration = isNum(st.iteration) ? String(st.iteration) : "";
     $("#cur-state").textContent = isNum(st.state) ? String(st.state) : "—";
+    // Paused, stopped or faulted, nothing is aimed at: an old goal would only mislead.
+    const aiming = mode === "learning" || mode === "goto" || mode === "resting";
     const goal = isNum(S.nextGoal) ? S.nextGoal : st.goal;
-    $("#cur-goal").textContent = isNum(goal) ? String(goal) : "—";
-    $("#btn-pause").disabled = mode === "paused" || mode === "stopped";
-    $("#btn-resume").disabled = mode === "learning";
+    S.aimShown = aiming && isNum(goal);
+    $("#cur-goal").textContent = S.aimShown ? String(goal) : "—";
+    const live = S.connected;
+    $("#btn-pause").disabled = !live || mode === "paused" || mode === "stopped";
+    $("#btn-resume").disabled = !live || mode === "learning" || mode === "goto";
+    for (const sel of ["#btn-goto", "#btn-checkpoint", "#btn-stop", "#posture"]) $(sel).disabled = !live;
+    $("#btn-cancel-goto").disabled = !live || mode !== "goto";
     const gi = $("#goto-info");
     const g = st.goto;
-    if (g && isNum(g.target)) {
+    const outcome = gotoOutcome(g);
+    if (outcome) {
       let t = `go-to → ${g.posture ? g.posture + " = " : ""}state ${g.target}`;
       if (isNum(g.steps)) t += ` · ${g.steps}${isNum(g.max_steps) ? "/" + g.max_steps : ""} steps`;
-      if (isNum(g.p_reach) && !g.reached) t += ` · p(reach) ${Math.round(100 * g.p_reach)}%`;
-      if (g.reached) t += " · reached ✓";
-      else if (g.cancelled) t += " · cancelled";
-      else if (g.done) t += " · step limit";
-      else if (g.reachable === false) t += " · not known to be reachable";
+      if (outcome === "running" && isNum(g.p_reach)) t += ` · p(reach) ${Math.round(100 * g.p_reach)}%`;
+      if (outcome === "running" && g.reachable === false) t += " · not known to be reachable";
+      if (outcome === "reached") t += " · ✓ reached";
+      else if (outcome === "failed") t += " · ✗ step limit";
+      else if (outcome === "cancelled") t += " · cancelled";
+      if (outcome !== "running" && mode === "paused") t += " · paused after go-to: Resume to keep learning";
       gi.textContent = t;
+      gi.title = t;
+      gi.dataset.outcome = outcome;
       gi.hidden = false;
-    } else gi.hidden = true;
-    $("#btn-cancel-goto").hidden = mode !== "goto";
+    } else {
+      gi.hidden = true;
+      gi.dataset.outcome = "";
+    }
     const banner = $("#fault-banner");
     if (mode === "fault" || mode === "stopped") {
       const detail = st.fault || (st.robot && (st.robot.fault || st.robot.error));
@@ -784,6 +840,7 @@
       banner.hidden = false;
     } else banner.hidden = true;
     renderRobot(st.robot);
+    renderOffline();
   }
   function renderRobot(robot) {
     const dl = $("#robot-info");
@@ -877,6 +934,7 @@
 
   function handleMessage(msg) {
     S.lastMessageAt = performance.now();
+    if (msg.type !== "live") S.messages++;
     switch (msg.type) {
       case "hello":
         // A daemon that counts from lower than we have seen runs a new run (--fresh): forget
@@ -887,12 +945,14 @@
           $("#events").innerHTML = "";
           toast("The daemon started a new run.");
         }
+        S.liveFrom = null;
         setGeometry(msg.geometry);
         applyStatus(msg.status);
         setMaps(msg.maps, msg.status ? msg.status.iteration : null);
         catchUp();
         break;
       case "iteration":
+        if (S.liveFrom === null) S.liveFrom = msg.iteration;
         S.status.iteration = msg.iteration;
         S.status.state = msg.state;
         S.status.goal = msg.goal;
@@ -902,6 +962,11 @@
         setMaps(msg.maps, msg.iteration);
         if (msg.metrics) addMetrics([{ iteration: msg.iteration, ...msg.metrics }]);
         maybeSnapshot(msg.iteration);
+        noteIteration(msg.iteration);
+        if ((!S.run || !isNum(S.run.started)) && performance.now() - (S.runAskedAt ?? -1e9) > 10000) {
+          S.runAskedAt = performance.now(); // the run's start time, once it has one
+          refreshSide();
+        }
         addEvent(msg);
         break;
       case "live": {
@@ -932,26 +997,43 @@
   }
 
   // ------------------------------------------------------------------ REST + auth
+  // The token is only ever *stored* once the daemon has accepted it (a command answered 2xx,
+  // or a socket opened with it said hello). A token from the link or the dialog is a
+  // candidate until then; a refused one is dropped, so a reload never brings it back.
   function readToken() {
     const url = new URL(location.href);
     const fromUrl = url.searchParams.get("token");
     if (fromUrl) {
-      sessionStorage.setItem(TOKEN_KEY, fromUrl);
       // Strip it so it does not linger in the address bar, history or screenshots.
       url.searchParams.delete("token");
       history.replaceState(null, "", url.pathname + (url.search || "") + url.hash);
     }
-    S.token = sessionStorage.getItem(TOKEN_KEY);
+    S.token = fromUrl || sessionStorage.getItem(TOKEN_KEY);
+    S.tokenConfirmed = !fromUrl && !!S.token;
+  }
+  function confirmToken(tok) {
+    if (!tok || tok !== S.token) return;
+    S.tokenConfirmed = true;
+    sessionStorage.setItem(TOKEN_KEY, tok);
+  }
+  function dropToken() {
+    S.token = null;
+    S.tokenConfirmed = false;
+    sessionStorage.removeItem(TOKEN_KEY);
   }
 
   let loginWaiters = [];
+  function loginOpen() { return $("#login").open; }
   function askToken(reason) {
     const dlg = $("#login");
     const err = $("#login-error");
     err.textContent = reason || "";
     err.hidden = !reason;
-    $("#token-input").value = "";
-    if (!dlg.open) dlg.showModal();
+    if (!dlg.open) {
+      // Opened fresh: whatever was refused stays there, selected, so typing replaces it.
+      dlg.showModal();
+      $("#token-input").select();
+    }
     $("#token-input").focus();
     return new Promise((resolve) => loginWaiters.push(resolve));
   }
@@ -959,36 +1041,46 @@
     const dlg = $("#login");
     if (ok) {
       S.token = $("#token-input").value.trim();
-      sessionStorage.setItem(TOKEN_KEY, S.token);
-      reconnectSoon(); // the socket may want the token too
+      S.tokenConfirmed = false; // stored once the daemon accepts it
     }
     if (dlg.open) dlg.close();
     const w = loginWaiters;
     loginWaiters = [];
     w.forEach((r) => r(ok));
+    if (!ws && reconnectPending) reconnectSoon(); // retries wait while the dialog is up
   }
 
   async function api(method, path, body) {
     const headers = { Accept: "application/json" };
     if (body !== undefined) headers["Content-Type"] = "application/json";
-    if (S.token) headers.Authorization = `Bearer ${S.token}`;
+    const tok = S.token;
+    if (tok) headers.Authorization = `Bearer ${tok}`;
     const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
     if (r.status === 401 || r.status === 403) {
-      const ok = await askToken(S.token ? "The daemon refused that token." : "");
+      if (tok && tok === S.token) dropToken();
+      const ok = await askToken(tok ? "The daemon refused that token." : "");
       if (!ok) throw new Error("no token given");
       return api(method, path, body);
     }
     let data = null;
     try { data = await r.json(); } catch (_) { /* empty or non-JSON body */ }
     if (!r.ok) throw new Error((data && (data.detail || data.error)) || `${r.status} ${r.statusText}`);
+    if (tok && method !== "GET" && !S.tokenConfirmed) {
+      confirmToken(tok);
+      reconnectSoon(); // the socket may want the token too
+    }
     return data;
   }
 
   async function command(path, body, label) {
     try {
+      const seq = S.messages;
       const res = await api("POST", path, body);
-      if (res && typeof res === "object" && res.mode) setMode(res.mode);
-      if (res && res.status) applyStatus(res.status);
+      // The answer's mode is news only if the socket has said nothing since: an iteration
+      // that arrived meanwhile (a go-to that already ended, say) is newer than the answer.
+      const fresh = S.messages === seq || !S.connected;
+      if (fresh && res && typeof res === "object" && res.mode) setMode(res.mode);
+      if (fresh && res && res.status) applyStatus(res.status);
       toast(label + (res && res.path ? ` → ${res.path}` : ""), "ok");
       renderStatus();
       return res;
@@ -997,8 +1089,41 @@
       return null;
     }
   }
-  function commandGoto(body, what) {
+  // Before a go-to starts, ask the daemon how likely it is to arrive (GET /api/goto/preview);
+  // at p(reach) 0 the brain knows no way there, so ask the user first.
+  async function commandGoto(body, what) {
+    let pv = null;
+    const q = isNum(body.state) ? `state=${body.state}` : body.posture ? `posture=${encodeURIComponent(body.posture)}` : null;
+    if (q) {
+      try { pv = await api("GET", `api/goto/preview?${q}`); } catch (_) { pv = null; } // an older daemon: just go
+    }
+    if (pv && isNum(pv.p_reach) && pv.p_reach < 0.005) {
+      const from = isNum(pv.from) ? `state ${pv.from}` : "here";
+      const ok = await confirmDialog(
+        `p(reach) 0% — from ${from}, the brain knows no way to ${what}${pv.target !== body.state ? ` (state ${pv.target})` : ""}`
+        + ` within ${pv.max_steps ?? "its"} steps${pv.visited === false ? "; it has never been there" : ""}.`
+        + " The go-to will most likely end at the step limit and leave learning paused.");
+      if (!ok) { toast(`Go-to ${what} not started`); return null; }
+    }
     return command("api/goto", body, `Go-to ${what}`);
+  }
+  function confirmDialog(text) {
+    const dlg = $("#confirm");
+    $("#confirm-text").textContent = text;
+    return new Promise((resolve) => {
+      const done = (v) => {
+        dlg.removeEventListener("close", onClose);
+        if (dlg.open) dlg.close();
+        resolve(v);
+      };
+      const onClose = () => done(dlg.returnValue === "ok");
+      $("#confirm-ok").onclick = (ev) => { ev.preventDefault(); done(true); };
+      $("#confirm-cancel").onclick = () => done(false);
+      dlg.addEventListener("close", onClose);
+      dlg.returnValue = "";
+      dlg.showModal();
+      $("#confirm-cancel").focus();
+    });
   }
 
   function toast(text, kind = "") {
@@ -1012,49 +1137,67 @@
   let attempt = 0;
   let reconnectTimer = null;
   let reconnectAt = 0;
-  function wsUrl() {
+  let reconnectPending = false; // a retry is due but waits for the token dialog to close
+  function wsUrl(tok) {
     const u = new URL("ws", location.href);
     u.protocol = location.protocol === "https:" ? "wss:" : "ws:";
-    u.search = S.token ? `?token=${encodeURIComponent(S.token)}` : "";
+    u.search = tok ? `?token=${encodeURIComponent(tok)}` : "";
     u.hash = "";
     return u.toString();
   }
   function connect() {
     clearTimeout(reconnectTimer);
     reconnectTimer = null;
-    setConn("connecting", "connecting…");
+    reconnectPending = false;
+    if (loginOpen()) { reconnectPending = true; return; } // never while the user types a token
+    if (!S.connected && document.body.dataset.conn !== "offline") setConn("connecting", "connecting…");
+    const tok = S.token;
     let sock;
-    try { sock = new WebSocket(wsUrl()); } catch (_) { scheduleReconnect(); return; }
+    try { sock = new WebSocket(wsUrl(tok)); } catch (_) { scheduleReconnect(); return; }
     ws = sock;
-    sock.onopen = () => {
-      attempt = 0;
-      S.connected = true;
-      S.lastMessageAt = performance.now();
-      setConn("live", "live");
-    };
+    sock.tok = tok;
     sock.onmessage = (ev) => {
       let msg;
       try { msg = JSON.parse(ev.data); } catch (_) { return; }
+      if (msg.type === "hello") {
+        // Only a socket the daemon accepted says hello: this is "live", and its token is good.
+        attempt = 0;
+        if (sock.tok) confirmToken(sock.tok);
+        const wasLost = S.everLive && S.lostAt !== null;
+        S.everLive = true;
+        S.lostAt = null;
+        S.connected = true;
+        S.lastMessageAt = performance.now();
+        setConn("live", "live");
+        if (wasLost) onDaemonBack();
+      }
       handleMessage(msg);
     };
     sock.onclose = (ev) => {
       if (ws !== sock) return; // replaced on purpose
       S.connected = false;
       ws = null;
-      // The server wants a (different) token for the socket. 1008 alone is not enough: the
-      // daemon also uses it for a client that fell behind, which only needs to reconnect.
-      if ([4001, 4401, 4403].includes(ev.code) || (ev.code === 1008 && /token/i.test(ev.reason || ""))) {
-        askToken("The live stream needs the access token.").then(() => {});
+      if (S.lostAt === null) S.lostAt = performance.now();
+      // The server refused the socket's token. 1008 alone is not enough: the daemon also
+      // uses it for a client that fell behind, which only needs to reconnect.
+      const refused = [4001, 4401, 4403].includes(ev.code) || (ev.code === 1008 && /token/i.test(ev.reason || ""));
+      if (refused && sock.tok) {
+        // Reading needs no token: go on read-only at once, and ask only when a command needs it.
+        if (sock.tok === S.token) dropToken();
+        toast("The daemon refused the access token; the page is read-only until a command asks for it.", "error");
+        attempt = 0;
       }
-      scheduleReconnect();
+      renderStatus();
+      scheduleReconnect(refused ? 50 : null);
     };
     sock.onerror = () => { /* onclose follows and schedules the retry */ };
   }
-  function scheduleReconnect() {
+  function scheduleReconnect(fixed) {
     // Exponential backoff with jitter so a restarted daemon is not hit by every tab at once.
-    const delay = Math.min(10000, 500 * Math.pow(2, attempt)) * (0.8 + 0.4 * Math.random());
+    const delay = fixed ?? Math.min(10000, 500 * Math.pow(2, attempt)) * (0.8 + 0.4 * Math.random());
     attempt++;
     reconnectAt = performance.now() + delay;
+    clearTimeout(reconnectTimer);
     reconnectTimer = setTimeout(connect, delay);
     updateConnText();
   }
@@ -1073,21 +1216,36 @@
       const quiet = (performance.now() - S.lastMessageAt) / 1000;
       if (quiet > 5) setConn("stale", `live, silent ${Math.round(quiet)} s`);
       else setConn("live", "live");
-    } else if (reconnectTimer) {
+    } else if (S.lostAt !== null && (reconnectTimer || reconnectPending)) {
       const s = Math.max(0, Math.ceil((reconnectAt - performance.now()) / 1000));
-      setConn("offline", `offline · retry in ${s} s`);
+      setConn("offline", reconnectPending ? "offline · waiting for the token" : `offline · retry in ${s} s`);
+      const down = Math.round((performance.now() - S.lostAt) / 1000);
+      $("#offline-banner").textContent = `The daemon is not answering (for ${down} s). Controls are off; `
+        + `the page retries${reconnectPending ? " once the token dialog is closed" : ` in ${s} s`} and catches up when it is back.`;
     }
+    renderOffline();
+  }
+  // The socket is back after a loss (a daemon restart, a network blip): catch up on what the
+  // page missed besides the metrics (hello's catchUp does those).
+  function onDaemonBack() {
+    reloadViser();
+    refreshSide();
   }
   // The daemon answers at most `limit` rows per request (it may cap that lower): page through
   // a long history until a request brings nothing new.
   const METRICS_PAGE = 10000;
   let catchingUp = false;
+  // It stops where the socket's own rows begin (S.liveFrom, the first iteration message since
+  // the hello): walking on through rows the page already has would chase the live head.
+  let catchUpAgain = false;
   async function catchUp() {
-    if (catchingUp) return; // a reconnect during a long catch-up: the running one continues
+    if (catchingUp) { catchUpAgain = true; return; } // a reconnect meanwhile: once more after
     catchingUp = true;
+    catchUpAgain = false;
     try {
       let since = lastMetricIteration();
       for (let page = 0; page < 100; page++) {
+        if (isNum(S.liveFrom) && since >= S.liveFrom - 1) break;
         const res = await api("GET", `api/metrics?since=${since}&limit=${METRICS_PAGE}`);
         const rows = res && Array.isArray(res.metrics) ? res.metrics.filter((m) => m && isNum(m.iteration)) : [];
         if (!rows.length) break;
@@ -1099,6 +1257,7 @@
       toast(`Could not load the metrics history: ${e.message}`, "error");
     } finally {
       catchingUp = false;
+      if (catchUpAgain) catchUp();
     }
   }
 
@@ -1113,23 +1272,107 @@
     }
     return u.toString();
   }
+  // The frame's address always comes from /api/config (the daemon may move the 3D view, or
+  // put it behind its own port); a reload re-reads it and builds a fresh frame, since viser's
+  // client does not reconnect by itself after a daemon restart.
   async function loadConfig() {
     try {
       const cfg = await api("GET", "api/config");
-      const raw = cfg && cfg.viser_url;
-      if (raw) {
-        const src = viserSrc(raw);
-        const frame = el("iframe", { id: "viser-frame", src, title: "3D view of the robot and the maps" });
-        const host = $("#view3d");
-        $("#viser-none").hidden = true;
-        host.appendChild(frame);
-        const link = $("#viser-link");
-        link.href = src;
-        link.hidden = false;
-      }
+      S.config = cfg;
+      setViser(cfg && cfg.viser_url);
+      renderLearner();
     } catch (e) {
       $("#viser-none").textContent = `Could not read the daemon's config: ${e.message}`;
     }
+  }
+  function setViser(raw) {
+    const host = $("#view3d");
+    const old = $("#viser-frame");
+    if (old) old.remove();
+    const link = $("#viser-link");
+    if (!raw) {
+      $("#viser-none").hidden = false;
+      link.hidden = true;
+      return;
+    }
+    const src = viserSrc(raw);
+    const frame = el("iframe", { id: "viser-frame", src, title: "3D view of the robot and the maps" });
+    $("#viser-none").hidden = true;
+    host.appendChild(frame);
+    link.href = src;
+    link.hidden = false;
+    S.viserLoadedAt = performance.now();
+  }
+  function reloadViser() {
+    loadConfig();
+  }
+
+  // ------------------------------------------------------------------ status strip
+  // Rate over the last 10 s of iteration messages; elapsed since the run's first iteration
+  // (GET /api/runs); speed = the simulator's simulated/real seconds; phase from /api/status,
+  // which the page polls every 2 s while live (status messages only come on mode changes).
+  const RATE_WINDOW_MS = 10000;
+  const rateSamples = []; // [performance.now(), iteration]
+  function noteIteration(it) {
+    const now = performance.now();
+    rateSamples.push([now, it]);
+    while (rateSamples.length > 2 && now - rateSamples[0][0] > RATE_WINDOW_MS) rateSamples.shift();
+  }
+  function iterationRate() {
+    if (rateSamples.length < 2) return null;
+    const [t0, i0] = rateSamples[0], [t1, i1] = rateSamples[rateSamples.length - 1];
+    if (performance.now() - t1 > RATE_WINDOW_MS) return 0;
+    return t1 > t0 ? ((i1 - i0) * 1000) / (t1 - t0) : null;
+  }
+  function duration(sec) {
+    if (!isNum(sec) || sec < 0) return "—";
+    sec = Math.round(sec);
+    const h = Math.floor(sec / 3600), m = Math.floor((sec % 3600) / 60), s2 = sec % 60;
+    return h ? `${h} h ${String(m).padStart(2, "0")} min` : m ? `${m} min ${String(s2).padStart(2, "0")} s` : `${s2} s`;
+  }
+  function renderStrip() {
+    const r = iterationRate();
+    $("#st-rate").textContent = isNum(r) ? `${r < 10 ? r.toFixed(2) : r.toFixed(1)} it/s` : "—";
+    const started = S.run && S.run.started;
+    $("#st-elapsed").textContent = isNum(started) ? duration(Date.now() / 1000 - started) : "—";
+    const h = S.status.robot && S.status.robot.health;
+    let speed = "—";
+    if (h && h.kind === "sim") {
+      const f = h.real_time_factor;
+      speed = h.paced === false ? `fast${isNum(f) ? ` (×${fmt(f, 3)})` : ""}` : isNum(f) ? `×${fmt(f, 3)}` : "real time";
+    } else if (S.status.robot && S.status.robot.kind) speed = "real robot";
+    $("#st-speed").textContent = speed;
+    const target = S.config && S.config.settings && S.config.settings.iterations;
+    const leftItem = $("#st-left-item");
+    leftItem.hidden = !isNum(target);
+    if (isNum(target)) {
+      const left = target - (S.status.iteration || 0);
+      $("#st-left").textContent = left <= 0 ? "done" : isNum(r) && r > 0 ? `${duration(left / r)} (${left} it)` : `${left} it`;
+    }
+    $("#st-phase").textContent = S.status.phase || "—";
+  }
+  function renderLearner() {
+    const l = S.config && S.config.learner;
+    $("#st-learner-item").hidden = !l;
+    if (l) $("#st-learner").textContent = typeof l === "string" ? l : (l.name || l.kind || JSON.stringify(l));
+  }
+  async function pollStatus() {
+    if (!S.connected) return;
+    try {
+      const st = await api("GET", "api/status");
+      if (st) {
+        for (const k of ["phase", "robot"]) if (k in st) S.status[k] = st[k];
+        renderRobot(S.status.robot);
+      }
+    } catch (_) { /* the socket decides what is offline */ }
+  }
+  async function refreshSide() {
+    try {
+      const res = await api("GET", "api/runs");
+      S.runs = res && Array.isArray(res.runs) ? res.runs : [];
+      S.run = S.runs.find((r) => r.name === "current") || null;
+    } catch (_) { S.runs = []; }
+    renderStrip();
   }
 
   // ------------------------------------------------------------------ start
@@ -1147,11 +1390,19 @@
     $("#login-cancel").addEventListener("click", () => finishLogin(false));
     $("#login").addEventListener("cancel", () => finishLogin(false));
     // Space toggles pause/resume, unless the user is typing or operating a control.
+    // Space only ever toggles pause: on a focused button it must not press that button again
+    // (the browser's default), which could repeat an E-stop, a go-to or a checkpoint.
+    const typing = (t) => t && (["INPUT", "SELECT", "TEXTAREA"].includes(t.tagName) || t.closest("dialog"));
+    document.addEventListener("keyup", (ev) => {
+      if (ev.code === "Space" && !typing(ev.target)) ev.preventDefault();
+    });
     document.addEventListener("keydown", (ev) => {
-      if (ev.code !== "Space" || ev.repeat) return;
+      if (ev.code !== "Space") return;
       const t = ev.target;
-      if (t && ["INPUT", "SELECT", "TEXTAREA", "BUTTON"].includes(t.tagName)) return;
+      if (typing(t)) return;
       ev.preventDefault();
+      if (ev.repeat) return;
+      if (!S.connected) { toast("offline: the daemon is not answering"); return; }
       const mode = S.status.mode;
       // Never leave an E-stop or a fault by a stray key press: that takes the Resume button.
       if (mode === "stopped" || mode === "fault") toast(`${mode}: use the Resume button to continue`);
@@ -1191,7 +1442,9 @@
   loadConfig();
   initialLoad();
   connect();
-  setInterval(updateConnText, 1000);
+  refreshSide();
+  setInterval(() => { updateConnText(); renderStrip(); }, 1000);
+  setInterval(pollStatus, 2000);
 
   // A small handle for the browser console and the tests: the live state, and where a point
   // of the tilt plane lands on screen in a given map layer.
