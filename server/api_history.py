@@ -6,8 +6,9 @@
 - ``GET /api/runs/{name}/metrics``: one run's metrics, paged like ``/api/metrics``.
 - ``GET /api/export/metrics?format=csv|jsonl&run=``: a whole run's iterations as one download.
 - ``GET /api/goto/preview``: what a go-to would start with (target, p(reach)) without starting it.
+- ``POST /api/speed`` (token): the simulator's pace, ``{"speed": 4}`` or ``{"speed": "fast"}``.
 
-Like every GET route they need no token. The SQLite reads use their own read-only connection
+Like every GET route the reads need no token; the speed is a command and needs it. The SQLite reads use their own read-only connection
 on a worker thread (or, for the download, page by page in Starlette's thread pool), so a long
 history never blocks the event loop; nothing here writes.
 """
@@ -25,9 +26,11 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import StreamingResponse
+from pydantic import Field
 
-from server.commands import Posture
-from server.deps import RuntimeDep
+from hardware.errors import BadConfigError
+from server.commands import Posture, Strict
+from server.deps import Authorized, RuntimeDep
 from server.persistence import CONFIG_NAME, DB_NAME
 from server.runtime import InvalidTargetError
 
@@ -212,3 +215,24 @@ async def goto_preview(runtime: RuntimeDep, state: int | None = Query(None, ge=0
     visited = bool(agent.visits[target] > 0)
     return {"target": target, "posture": posture, "from": here, "p_reach": p, "max_steps": steps,
             "visited": visited, "reachable": bool(visited and p >= agent.config.goto_min_p)}
+
+
+class SpeedBody(Strict):
+    speed: float | Literal["fast"] = Field(description="simulated seconds per real second, or fast")
+
+
+@router.post("/speed", dependencies=[Authorized])
+async def set_speed(runtime: RuntimeDep, body: SpeedBody) -> dict[str, Any]:
+    """Pace the simulator at ``speed`` x real time from now on (``fast``: unpaced), as ``--speed``."""
+    robot = runtime.robot
+    if not callable(getattr(robot, "set_speed", None)):
+        raise HTTPException(status.HTTP_409_CONFLICT, "only the simulator's speed can be set; a real robot moves in real time")
+    speed = body.speed
+    if speed != "fast" and not 0 < float(speed) <= 1000:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"speed must be in (0, 1000] or 'fast', not {speed}")
+    try:
+        robot.set_speed(None if speed == "fast" else float(speed))
+    except BadConfigError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+    runtime.store.log.event("speed", str(speed))
+    return {"ok": True, "speed": speed, "health": robot.health()}

@@ -54,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="port (default 8000; 0 picks one)")
     p.add_argument("--fast", action="store_true", default=None, help="simulation not paced to the wall clock")
+    p.add_argument("--speed", type=_speed, default=None, metavar="X|fast",
+                   help="simulated seconds per real second (default 1, real time); fast: as fast as it goes")
     p.add_argument("--fresh", action="store_true", default=None,
                    help="start a new brain; the old run is moved to DATA_DIR/archive/")
     p.add_argument("--brain", type=Path, default=None, metavar="FILE", help="start from a pre-trained checkpoint")
@@ -71,14 +73,34 @@ def cmd_run(args: argparse.Namespace) -> int:
     overrides = {k: getattr(args, k) for k in ("robot", "data_dir", "host", "port", "fast", "fresh",
                                                "brain", "grid", "iterations", "seed", "viser", "paused",
                                                "viser_port")}
+    if args.speed == "fast":
+        overrides["fast"] = True
     try:
         settings = load_settings(args.config, overrides)
+        if isinstance(args.speed, float):
+            if settings.robot != "sim":
+                raise BadConfigError("--speed is for the simulator; a real robot moves in real time")
+            # The simulator's own pacing factor (robot_options.t_scale), paced again if --fast was set.
+            settings = settings.model_copy(update={
+                "fast": False, "robot_options": {**settings.robot_options, "t_scale": args.speed}})
         prepared = prepare(settings)
     except BadConfigError as exc:
         raise CliError(str(exc)) from exc
     # Bind before the robot is connected: a port in use must not cost a single movement.
     sock = bind(settings.host, settings.port)
     return asyncio.run(serve(*prepared, sock=sock))
+
+
+def _speed(text: str) -> float | str:
+    if text == "fast":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number > 0 or 'fast', not {text!r}") from None
+    if not (value > 0 and value <= 1000):
+        raise argparse.ArgumentTypeError(f"a number in (0, 1000] or 'fast', not {text!r}")
+    return value
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -204,10 +226,13 @@ async def _announce(server: uvicorn.Server, settings: Settings, port: int) -> No
     while not server.started:
         await asyncio.sleep(0.02)
     host = settings.host if ":" not in settings.host else f"[{settings.host}]"
-    # The one print: the line a user (and the tests) look for.
-    print(f"curiosom: dashboard at http://{host}:{port}/?token={settings.token}", flush=True)
     log.info("learning with %s in %s", "fast simulation" if settings.fast and settings.robot == "sim"
              else settings.robot, settings.data_dir)
+    await asyncio.sleep(0.3)  # let start-up output (the 3D view's banner names its own port) go first
+    # The one print, last and set apart: the line a user (and the tests) look for.
+    url = f"curiosom: dashboard at http://{host}:{port}/?token={settings.token}"
+    rule = "=" * min(len(url), 100)
+    print(f"\n{rule}\n{url}\n{rule}\n", flush=True)
 
 
 if __name__ == "__main__":  # python -m server.run ... behaves like `curiosom run ...`

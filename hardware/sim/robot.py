@@ -262,6 +262,15 @@ class SimRobot(Robot):
     async def torque_off(self) -> None:
         self._set_torque(False)
 
+    def set_speed(self, t_scale: float | None) -> None:
+        """From now on follow the wall clock at ``t_scale`` sim seconds per second; None: unpaced."""
+        if t_scale is not None and not (t_scale > 0 and math.isfinite(t_scale)):
+            raise BadConfigError(f"t_scale must be positive, got {t_scale}")
+        self.paced = t_scale is not None
+        if t_scale is not None:
+            self.t_scale = float(t_scale)
+        self._wall0, self._sim0 = time.monotonic(), float(self.data.time)  # pace (and measure) anew
+
     def live(self) -> LiveSample:
         joints = self.data.qpos[self._qadr].copy() if self._connected else None
         return LiveSample(tilt=self._flush_sensor().latest.copy(), joints=joints, t=float(self.data.time))
@@ -276,6 +285,7 @@ class SimRobot(Robot):
             "sim_time": float(self.data.time),
             "steps": self._steps,
             "paced": self.paced,
+            "t_scale": self.t_scale,
             "real_time_factor": (float(self.data.time) - self._sim0) / wall if wall > 0 else None,
             "contacts": int(self.data.ncon),
         }

@@ -1,0 +1,116 @@
+"""server/api_history.py through the real app, runtime, brain and SQLite store (fast simulation).
+
+The dashboard's event log, run history, exports, go-to preview and speed control.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.fakes import auth, daemon
+
+TOKEN = "h" * 32
+H = auth(TOKEN)
+
+
+def wait_for(pred, timeout: float = 20.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if v := pred():
+            return v
+        time.sleep(0.01)
+    raise AssertionError("timed out")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory):
+    """A first run of a few iterations, archived by a --fresh second run that is then used."""
+    tmp: Path = tmp_path_factory.mktemp("history")
+    with daemon(tmp, fast=True, token=TOKEN, iterations=6) as (client, runtime):
+        wait_for(lambda: runtime.iteration >= 6)
+    with daemon(tmp, fast=True, token=TOKEN, fresh=True, paused=True) as (client, runtime):
+        client.post("/api/resume", headers=H)
+        wait_for(lambda: runtime.iteration >= 4)
+        client.post("/api/pause", headers=H)
+        wait_for(lambda: client.get("/api/status").json()["phase"] == "idle")
+        yield client, runtime
+
+
+def test_runs_list_the_current_and_the_archived_run(runs) -> None:
+    client, runtime = runs
+    listed = client.get("/api/runs").json()["runs"]
+    assert [r["name"] for r in listed][0] == "current" and len(listed) == 2
+    cur, old = listed
+    assert cur["iterations"] == runtime.iteration and cur["first"] == 1 and cur["grid"] == "5x5"
+    assert old["iterations"] >= 6 and old["first"] == 1 and old["started"] < cur["started"]
+    rows = client.get(f"/api/runs/{old['name']}/metrics", params={"since": 2, "limit": 3}).json()["metrics"]
+    assert [m["iteration"] for m in rows] == [3, 4, 5]
+    # Names are checked: no path outside the archive, no unknown run.
+    for bad in ("%2e%2e", "20990101-000000", "archive", "..%2Fcurrent"):
+        assert client.get(f"/api/runs/{bad}/metrics").status_code == 404
+
+
+def test_events_are_paged_newest_first(runs) -> None:
+    client, _ = runs
+    assert client.post("/api/stop", headers=H).status_code == 200
+    assert client.post("/api/resume", headers=H).status_code == 200
+    client.post("/api/pause", headers=H)
+    ev = client.get("/api/events").json()
+    kinds = [e["kind"] for e in ev["events"]]
+    assert kinds[:2] == ["resume", "stop"] and all({"id", "time", "kind", "detail"} <= set(e) for e in ev["events"])
+    ids = [e["id"] for e in ev["events"]]
+    assert ids == sorted(ids, reverse=True) and ev["next"] is None
+    page = client.get("/api/events", params={"limit": 1}).json()
+    assert len(page["events"]) == 1 and page["next"] == ids[0]
+    rest = client.get("/api/events", params={"before": page["next"], "limit": 100}).json()["events"]
+    assert [e["id"] for e in rest] == ids[1:]
+    assert client.get("/api/events", params={"limit": 0}).status_code == 422
+
+
+def test_export_has_every_iteration_as_csv_and_jsonl(runs, monkeypatch) -> None:
+    import server.api_history as h
+
+    monkeypatch.setattr(h, "EXPORT_PAGE", 2)  # so the download is read in several pages
+    client, runtime = runs
+    r = client.get("/api/export/metrics", params={"format": "csv"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert "attachment" in r.headers["content-disposition"]
+    rows = list(csv.DictReader(io.StringIO(r.text)))
+    assert [int(x["iteration"]) for x in rows] == list(range(1, runtime.iteration + 1))
+    assert {"s_f", "mode", "reward_s", "unvisited_states", "mean_p_fail"} <= set(rows[0])
+    lines = client.get("/api/export/metrics", params={"format": "jsonl"}).text.splitlines()
+    assert [json.loads(x)["iteration"] for x in lines] == list(range(1, runtime.iteration + 1))
+    old = client.get("/api/runs").json()["runs"][1]["name"]
+    assert len(client.get("/api/export/metrics", params={"run": old}).text.splitlines()) == 1 + 6
+    assert client.get("/api/export/metrics", params={"format": "xml"}).status_code == 422
+
+
+def test_goto_preview_starts_nothing(runs) -> None:
+    client, runtime = runs
+    before = client.get("/api/status").json()
+    pv = client.get("/api/goto/preview", params={"posture": "back"}).json()
+    assert 0 <= pv["target"] < 25 and 0.0 <= pv["p_reach"] <= 1.0 and pv["max_steps"] >= 1
+    here = client.get("/api/goto/preview", params={"state": runtime.state}).json()
+    assert here["target"] == runtime.state and here["visited"] is True
+    after = client.get("/api/status").json()
+    assert after["mode"] == before["mode"] == "paused" and after["goto"] == before["goto"]
+    assert client.get("/api/goto/preview", params={"state": 99}).status_code == 422
+    assert client.get("/api/goto/preview").status_code == 422
+    assert client.get("/api/goto/preview", params={"posture": "upside-down"}).status_code == 422
+
+
+def test_speed_needs_the_token_and_paces_the_simulator(runs) -> None:
+    client, runtime = runs
+    assert client.post("/api/speed", json={"speed": 4}).status_code == 401
+    assert client.post("/api/speed", json={"speed": 0}, headers=H).status_code == 422
+    assert client.post("/api/speed", json={"speed": "slow"}, headers=H).status_code == 422
+    assert runtime.robot.paced is False  # unchanged by the refused ones
+    r = client.post("/api/speed", json={"speed": 4}, headers=H).json()
+    assert r["health"]["paced"] is True and r["health"]["t_scale"] == 4.0
+    assert client.post("/api/speed", json={"speed": "fast"}, headers=H).json()["health"]["paced"] is False
+    assert "speed" in [e["kind"] for e in client.get("/api/events").json()["events"]]
