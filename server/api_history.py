@@ -149,19 +149,51 @@ def _csv(db: Path) -> Iterator[str]:
 
 
 # ------------------------------------------------------------------ routes
+def _iteration_at(con: sqlite3.Connection, t: float, lo: int, hi: int) -> int:
+    """The last iteration committed at or before time ``t`` (lo - 1 if none): a binary search
+    over the primary key, since iterations are committed in time order."""
+    ans = lo - 1
+    while lo <= hi:
+        mid = (lo + hi) // 2
+        row = con.execute("SELECT iteration, time FROM iterations WHERE iteration >= ? ORDER BY iteration LIMIT 1",
+                          (mid,)).fetchone()
+        if row is None or row[1] > t:
+            hi = mid - 1
+        else:
+            ans = row[0]
+            lo = row[0] + 1
+    return ans
+
+
+def _events(db: Path, before: int | None, limit: int) -> list[dict[str, Any]]:
+    try:
+        con = _connect(db)
+    except FileNotFoundError:
+        return []
+    try:
+        sql = "SELECT id, time, kind, detail FROM events"
+        args: tuple[Any, ...] = ()
+        if before is not None:
+            sql += " WHERE id < ?"
+            args = (before,)
+        rows = [dict(r) for r in con.execute(sql + " ORDER BY id DESC LIMIT ?", (*args, limit)).fetchall()]
+        lo, hi = con.execute("SELECT MIN(iteration), MAX(iteration) FROM iterations").fetchone()
+        for r in rows:  # where on the charts' iteration axis it happened
+            r["iteration"] = None if lo is None else max(0, _iteration_at(con, r["time"], lo, hi))
+        return rows
+    except sqlite3.OperationalError:
+        return []
+    finally:
+        con.close()
+
+
 @router.get("/events")
 async def events(runtime: RuntimeDep, run: str = Query(CURRENT, description="run name from /api/runs"),
                  before: int | None = Query(None, ge=1, description="events with id < before"),
                  limit: int = Query(200, ge=1, le=2000)) -> dict[str, Any]:
-    """Newest first; ``next`` is the ``before`` of the following page (None at the end)."""
-    db = _run_dir(runtime, run) / DB_NAME
-    sql = "SELECT id, time, kind, detail FROM events"
-    args: tuple[Any, ...] = ()
-    if before is not None:
-        sql += " WHERE id < ?"
-        args = (before,)
-    rows = await asyncio.to_thread(_query, db, sql + " ORDER BY id DESC LIMIT ?", (*args, limit))
-    out = [dict(r) for r in rows]
+    """Newest first, each with the last iteration before it; ``next`` is the ``before`` of the
+    following page (None at the end)."""
+    out = await asyncio.to_thread(_events, _run_dir(runtime, run) / DB_NAME, before, limit)
     return {"events": out, "next": out[-1]["id"] if len(out) == limit else None}
 
 

@@ -269,6 +269,20 @@ def _quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+HEAD_RADIUS = 0.032  # metres; the Bioloid's head box is 4 x 5 x 4 cm
+HEAD_COLOR = (225, 228, 235)
+LEFT_TINT, RIGHT_TINT = (95, 179, 249), (255, 159, 28)  # the dashboard's accent and goal colours
+
+
+def _limb_color(name: str, base: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Left limbs tinted blue, right limbs orange (servos stay dark): which arm or leg is which
+    can be told apart from any side."""
+    tint = LEFT_TINT if name.startswith("l_") else RIGHT_TINT if name.startswith("r_") else None
+    if tint is None or max(base) < 90:  # the torso, and the dark servo cases
+        return base
+    return tuple(int(0.45 * b + 0.55 * t) for b, t in zip(base, tint))  # type: ignore[return-value]
+
+
 def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
     """The geom's shape in its own frame, or None for what is not drawn (planes, hfields)."""
     t = model.geom_type[g]
@@ -663,12 +677,17 @@ class ViserView:
         self.server.initial_camera.look_at = (0.0, 0.42, 0.12)
         r = self._robot
         self._geom_handles = []
+        self._head: tuple[int, Any] | None = None
         for g in r.geoms:
             mesh = _geom_mesh(r.model, g)
             name = mujoco.mj_id2name(r.model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
             self._geom_handles.append(sc.add_mesh_simple(
-                f"/robot/{g:03d}_{name}", vertices=mesh.vertices, faces=mesh.faces, color=r.color(g),
+                f"/robot/{g:03d}_{name}", vertices=mesh.vertices, faces=mesh.faces,
+                color=_limb_color(name, r.color(g)),
                 flat_shading=r.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX))
+            if name == "head":
+                # The model's head is a small box; a ball around it reads as a head at a glance.
+                self._head = (g, sc.add_icosphere("/robot_head", radius=HEAD_RADIUS, color=HEAD_COLOR))
         self._marker_state = sc.add_icosphere("/maps/marker/state", radius=0.018, color=STATE_COLOR, visible=False)
         self._marker_goal = sc.add_icosphere("/maps/marker/goal", radius=0.018, color=GOAL_COLOR, visible=False)
         self._marker_live = sc.add_icosphere("/maps/marker/live", radius=0.012, color=LIVE_COLOR, visible=False)
@@ -683,6 +702,8 @@ class ViserView:
             mujoco.mju_mat2Quat(q, r.data.geom_xmat[g])
             h.position = r.data.geom_xpos[g] - shift
             h.wxyz = q.copy()
+        if self._head is not None:
+            self._head[1].position = r.data.geom_xpos[self._head[0]] - shift
         # The live g(t) cursor: the tilt the body's accelerometer reads now.
         t = r.tilt() if tilt is None or len(tilt) < 2 else np.asarray(tilt, dtype=float)
         if t is not None and self._tiles and self._lift is not None:
@@ -712,8 +733,8 @@ class ViserView:
         # Frame robot and maps together for browsers that connect from now on.
         far = MAP_CENTER[1] + (half - MAP_HALF) + self._layer_step * (n_layers - 1) + half
         mid = far / 2
-        # Aim right of the middle: viser's control panel floats over the right of the view.
-        self.server.initial_camera.look_at = (0.0, mid + 0.2 * far, 0.1)
+        # Aim at the middle of robot and maps: the control panel starts minimised (_build_gui).
+        self.server.initial_camera.look_at = (0.0, mid + 0.05 * far, 0.1)
         # Far enough back that the robot and the maps both fit a narrow view (the dashboard's).
         self.server.initial_camera.position = (0.55 + 0.6 * far, mid - 0.35 - 0.4 * far, 0.3 + 0.35 * far)
         for s in states:
@@ -796,6 +817,9 @@ class ViserView:
         # Dark to sit well inside the dashboard; no share button (it needs the internet).
         gui.configure_theme(control_layout="floating", control_width="small", dark_mode=True, show_logo=False,
                             show_share_button=False, brand_color=(0x5F, 0xB3, 0xF9))
+        # Minimised at first: embedded in the dashboard the panel would hide most of the view
+        # (the dashboard has the same controls); one click opens it.
+        gui.main_panel.minimize()
         self._status_md = gui.add_markdown("**mode** —  \n**iteration** —")
         with gui.add_folder("Control"):
             self._btn_pause = gui.add_button("Pause", color="yellow")

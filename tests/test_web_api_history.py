@@ -56,12 +56,14 @@ def test_runs_list_the_current_and_the_archived_run(runs) -> None:
 
 
 def test_events_are_paged_newest_first(runs) -> None:
-    client, _ = runs
+    client, runtime = runs
     assert client.post("/api/stop", headers=H).status_code == 200
     assert client.post("/api/resume", headers=H).status_code == 200
     client.post("/api/pause", headers=H)
     ev = client.get("/api/events").json()
     kinds = [e["kind"] for e in ev["events"]]
+    # where each happened on the iteration axis: the stop came after 4 iterations
+    assert 4 <= ev["events"][1]["iteration"] <= ev["events"][0]["iteration"] <= runtime.iteration
     assert kinds[:2] == ["resume", "stop"] and all({"id", "time", "kind", "detail"} <= set(e) for e in ev["events"])
     ids = [e["id"] for e in ev["events"]]
     assert ids == sorted(ids, reverse=True) and ev["next"] is None

@@ -199,6 +199,14 @@ def test_reconnect_catches_up_from_metrics(page, daemon):
     page.wait_for_function("document.body.dataset.conn === 'live'", timeout=10000)
     page.wait_for_function(
         "n => Number(document.querySelector('#chart-kl').dataset.last) >= n", arg=gone_at + 5, timeout=10000)
+    # The catch-up pages through the gap (3 rows per answer) while the socket already delivers
+    # newer rows: give it time, on a loaded machine it takes a few round trips.
+    contiguous = ("() => { const d = document.querySelector('#chart-kl').dataset;"
+                  " return +d.points === +d.last - +d.first + 1; }")
+    try:
+        page.wait_for_function(contiguous, timeout=10000)
+    except Exception:
+        pass
     assert sum(s >= 1 for s in daemon.metric_queries) >= 3, daemon.metric_queries  # paged
     # One read of all three: a redraw may land between separate reads.
     first, last, points = page.evaluate(
@@ -245,7 +253,10 @@ def test_viser_url_is_embedded_with_a_reachable_host(page):
 def test_a_new_run_starts_the_charts_over(page, daemon):
     import asyncio
 
-    open_live(page, daemon, min_iteration=15)
+    open_live(page, daemon, min_iteration=3)
+    with daemon._lock:  # a long old run, so the new one cannot catch up with it during the test
+        daemon.iteration = 500
+    page.wait_for_function("Number(document.querySelector('#chart-kl').dataset.last) > 501", timeout=10000)
     old_last = daemon.iteration
     with daemon._lock:  # the daemon restarts with --fresh: counting from 0 again
         daemon.iteration = 0

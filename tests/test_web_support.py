@@ -246,6 +246,7 @@ class FakeDaemon:
         self.viser_loads = 0  # GET /viser-stub: how often the page (re)loaded its 3D view
         self.events: list[dict[str, Any]] = []  # the event log, oldest first
         self.started = time.time()
+        self.archived: dict[str, list[dict[str, Any]]] = {}  # run name -> its metrics rows
         self._clients: set[Any] = set()
         self._lock = threading.Lock()
         self.app = self._build_app()
@@ -343,7 +344,8 @@ class FakeDaemon:
         self.accept_ws = True
 
     def _event(self, kind: str, detail: str = "") -> None:
-        self.events.append({"id": len(self.events) + 1, "time": time.time(), "kind": kind, "detail": detail})
+        self.events.append({"id": len(self.events) + 1, "time": time.time(), "kind": kind, "detail": detail,
+                            "iteration": self.iteration})
 
     def _target(self, body: dict[str, Any]) -> int:
         if "state" in body:
@@ -453,9 +455,21 @@ class FakeDaemon:
         @app.get("/api/runs")
         async def runs() -> dict[str, Any]:
             first = daemon.metrics[0]["iteration"] if daemon.metrics else None
-            return {"runs": [{"name": "current", "iterations": len(daemon.metrics), "first": first,
-                              "last": daemon.iteration or None, "started": daemon.started if first else None,
-                              "ended": time.time() if first else None, "grid": daemon.geometry["kind"]}]}
+            out = [{"name": "current", "iterations": len(daemon.metrics), "first": first,
+                    "last": daemon.iteration or None, "started": daemon.started if first else None,
+                    "ended": time.time() if first else None, "grid": daemon.geometry["kind"]}]
+            for name, rows in daemon.archived.items():
+                out.append({"name": name, "iterations": len(rows), "first": rows[0]["iteration"],
+                            "last": rows[-1]["iteration"], "started": daemon.started - 3600,
+                            "ended": daemon.started - 60, "grid": daemon.geometry["kind"]})
+            return {"runs": out}
+
+        @app.get("/api/runs/{name}/metrics")
+        async def run_metrics(name: str, since: int = -1, limit: int = 10_000) -> dict[str, Any]:
+            if name not in daemon.archived:
+                raise HTTPException(404, f"no run named {name!r}")
+            rows = [m for m in daemon.archived[name] if m["iteration"] > since]
+            return {"run": name, "metrics": rows[:min(limit, daemon.metrics_limit)]}
 
         @app.get("/viser-stub")
         async def viser_stub() -> Any:
@@ -537,28 +551,33 @@ class RealDaemon:
 
 # ----------------------------------------------------------------------------- screenshots
 def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str = "13x3s") -> None:
-    """docs/dashboard.png and docs/viser.png from the real daemon after ``seconds`` of fast
-    learning: ``.venv/bin/python -m tests.test_web_support [seconds] [grid]``."""
+    """docs/dashboard.png (1280x800), docs/dashboard-phone.png (390x844) and docs/viser.png from
+    the real daemon after ``seconds`` of fast learning:
+    ``.venv/bin/python -m tests.test_web_support [seconds] [grid]``."""
     import tempfile  # noqa: PLC0415
 
     from playwright.sync_api import sync_playwright  # noqa: PLC0415
 
+    # viser warns about software WebGL (headless has no GPU); not what the picture is for.
+    hide = ".mantine-Notifications-root { display: none !important; }"
     with tempfile.TemporaryDirectory() as tmp:
         d = RealDaemon(Path(tmp), grid=grid, viser=True)
         try:
             with sync_playwright() as p:
                 b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-                page = b.new_page(viewport={"width": 1600, "height": 1000})
+                page = b.new_page(viewport={"width": 1280, "height": 800})
                 page.goto(d.url + f"/?token={REAL_TOKEN}")
                 time.sleep(seconds)
-                # viser warns about software WebGL (headless has no GPU); not what the picture is for.
-                hide = ".mantine-Notifications-root { display: none !important; }"
                 page.locator("#viser-frame").element_handle().content_frame().add_style_tag(content=hide)
                 # Hover a cell so the picture shows the tooltip too.
                 x, y = page.evaluate("window.curiosom.project('mass', 0, 0.35, 0.55)")
                 page.mouse.move(x, y)
                 time.sleep(0.5)
                 page.screenshot(path=str(out / "dashboard.png"), full_page=True)
+                phone = b.new_page(viewport={"width": 390, "height": 844}, is_mobile=True, has_touch=True)
+                phone.goto(d.url + f"/?token={REAL_TOKEN}")
+                time.sleep(4)
+                phone.screenshot(path=str(out / "dashboard-phone.png"), full_page=False)
                 v = b.new_page(viewport={"width": 1280, "height": 800})
                 v.goto(d.runtime.viser_url)
                 v.wait_for_selector("canvas", timeout=20000)

@@ -1,0 +1,143 @@
+/* The researcher's panels: the event log (and the charts' markers from it), the run history
+ * overlay, and the downloads (each chart as PNG and CSV; the whole run from the daemon's
+ * /api/export/metrics, which streams it page by page). */
+import { redrawCharts } from "./app.js";
+import { HIST_BINS, markColor, pfailHistogram } from "./charts.js";
+import { api } from "./connection.js";
+import { $, S, el, isNum, toast } from "./state.js";
+
+const EVENTS_LIMIT = 200;
+const EVENTS_PERIOD_MS = 5000;
+const OVERLAY_PAGE = 10000;
+const OVERLAY_MAX_PAGES = 30;
+
+function download(name, blobOrUrl) {
+  const a = el("a", { download: name });
+  a.href = typeof blobOrUrl === "string" ? blobOrUrl : URL.createObjectURL(blobOrUrl);
+  document.body.appendChild(a);
+  a.click();
+  a.remove();
+  if (typeof blobOrUrl !== "string") setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+}
+const stamp = () => `it${S.status.iteration ?? 0}`;
+
+// ------------------------------------------------------------------ chart tools
+function toolButton(label, title, onClick) {
+  const b = el("button", { type: "button", class: "mini", title }, label);
+  b.addEventListener("click", (ev) => { onClick(); ev.currentTarget.blur(); });
+  return b;
+}
+function histogramCsv() {
+  const now = S.maps ? pfailHistogram(S.maps.p_fail) : new Array(HIST_BINS).fill(0);
+  const shown = S.snapshots.slice(-4);
+  const head = ["p_fail_from", "p_fail_to", `now_it${S.mapsIteration ?? ""}`, ...shown.map((s) => `it${s.iteration}`)];
+  const lines = [head.join(",")];
+  for (let i = 0; i < HIST_BINS; i++) {
+    lines.push([i / HIST_BINS, (i + 1) / HIST_BINS, now[i], ...shown.map((s) => s.hist[i])].join(","));
+  }
+  return lines.join("\n") + "\n";
+}
+
+export function wirePanels(charts) {
+  const byName = { "unvisited-s": charts[0], "unvisited-sa": charts[1], pfail: charts[2], kl: charts[3] };
+  for (const fig of document.querySelectorAll(".chart[data-chart]")) {
+    const name = fig.dataset.chart;
+    const tools = $(".chart-tools", fig);
+    const title = $("figcaption > span", fig).textContent.trim();
+    const chart = byName[name];
+    if (chart) {
+      tools.appendChild(toolButton("PNG", "Download this chart as a PNG image", () => {
+        if (!chart.u) return;
+        chart.png(title).toBlob((b) => download(`curiosom-${name}-${stamp()}.png`, b));
+      }));
+      tools.appendChild(toolButton("CSV", "Download the data of this chart (as drawn) as CSV", () => {
+        if (chart.u) download(`curiosom-${name}-${stamp()}.csv`, new Blob([chart.csv()], { type: "text/csv" }));
+      }));
+    } else if (name === "hist") {
+      tools.appendChild(toolButton("PNG", "Download this chart as a PNG image", () => {
+        $("#chart-hist").toBlob((b) => download(`curiosom-hist-${stamp()}.png`, b));
+      }));
+      tools.appendChild(toolButton("CSV", "Download the histogram's bins as CSV", () => {
+        download(`curiosom-hist-${stamp()}.csv`, new Blob([histogramCsv()], { type: "text/csv" }));
+      }));
+    }
+  }
+  const kl = byName.kl;
+  const logBtn = $("#kl-log");
+  logBtn.addEventListener("click", () => {
+    kl.toggleLog();
+    logBtn.setAttribute("aria-pressed", String(kl.log));
+    logBtn.blur();
+  });
+  $("#overlay-run").addEventListener("change", (ev) => setOverlay(ev.target.value));
+  loadEvents();
+  setInterval(() => { if (S.connected) loadEvents(); }, EVENTS_PERIOD_MS);
+}
+
+// ------------------------------------------------------------------ event log
+const when = (t) => (isNum(t) ? new Date(t * 1000).toLocaleTimeString([], { hour12: false }) : "—");
+export async function loadEvents() {
+  let res;
+  try { res = await api("GET", `api/events?limit=${EVENTS_LIMIT}`); } catch (_) { return; }
+  const events = res && Array.isArray(res.events) ? res.events : [];
+  S.marks = events.filter((e) => isNum(e.iteration)).map((e) => ({ iteration: e.iteration, kind: e.kind, detail: e.detail }));
+  const ol = $("#event-log");
+  const key = events.map((e) => e.id).join(",");
+  if (ol.dataset.key === key) return;
+  ol.dataset.key = key;
+  ol.innerHTML = "";
+  if (!events.length) ol.appendChild(el("li", { class: "muted" }, "nothing yet"));
+  for (const e of events) {
+    const li = el("li", { "data-kind": e.kind });
+    li.appendChild(el("span", { class: "t" }, when(e.time)));
+    li.appendChild(el("span", { class: "it" }, isNum(e.iteration) ? `it ${e.iteration}` : ""));
+    const k = el("span", { class: "kind" }, e.kind);
+    k.style.color = markColor(e.kind);
+    li.appendChild(k);
+    li.appendChild(el("span", { class: "detail", title: e.detail || "" }, e.detail || ""));
+    ol.appendChild(li);
+  }
+  redrawCharts();
+}
+
+// ------------------------------------------------------------------ run history
+export function renderRuns() {
+  const sel = $("#overlay-run");
+  const runs = (S.runs || []).filter((r) => r.name !== "current" && r.iterations > 0);
+  const key = runs.map((r) => r.name).join(",");
+  if (sel.dataset.key === key) return;
+  sel.dataset.key = key;
+  const keep = sel.value;
+  sel.innerHTML = "";
+  sel.appendChild(el("option", { value: "" }, runs.length ? "none" : "no archived runs"));
+  for (const r of runs) {
+    const started = isNum(r.started) ? new Date(r.started * 1000).toLocaleString([], { hour12: false }) : r.name;
+    sel.appendChild(el("option", { value: r.name }, `${started} · ${r.iterations} it${r.grid ? " · " + r.grid : ""}`));
+  }
+  sel.value = runs.some((r) => r.name === keep) ? keep : "";
+}
+
+async function setOverlay(name) {
+  if (!name) {
+    S.overlay = null;
+    redrawCharts();
+    return;
+  }
+  const rows = [];
+  try {
+    let since = -1;
+    for (let page = 0; page < OVERLAY_MAX_PAGES; page++) {
+      const res = await api("GET", `api/runs/${encodeURIComponent(name)}/metrics?since=${since}&limit=${OVERLAY_PAGE}`);
+      const got = res && Array.isArray(res.metrics) ? res.metrics.filter((m) => m && isNum(m.iteration)) : [];
+      if (!got.length) break;
+      rows.push(...got);
+      since = got[got.length - 1].iteration;
+    }
+  } catch (e) {
+    toast(`Could not load run ${name}: ${e.message}`, "error");
+    return;
+  }
+  S.overlay = { name, rows };
+  toast(`Overlay: run ${name}, ${rows.length} iterations`);
+  redrawCharts();
+}
