@@ -16,6 +16,7 @@ from tests.test_web_support import (  # noqa: F401  (browser is a fixture)
     browser,
     open_live,
     page,
+    wait_until,
 )
 
 pytestmark = BROWSER_MARKS
@@ -44,6 +45,13 @@ def test_real_daemon_drives_maps_and_charts(page, real):
     page.mouse.move(x, y)
     tip = page.locator("#tooltip").inner_text()
     assert "state 12" in tip and "p(fail)" in tip
+    # The simulator's speed is set from the status strip and read back from its health.
+    page.wait_for_selector("#speed-set:not([hidden])", timeout=5000)
+    page.select_option("#speed-set", "5")
+    assert wait_until(lambda: real.runtime.robot.paced and real.runtime.robot.t_scale == 5.0)
+    page.wait_for_function("document.querySelector('#st-speed').textContent.startsWith('×')", timeout=5000)
+    page.select_option("#speed-set", "fast")
+    assert wait_until(lambda: not real.runtime.robot.paced)
     assert page.errors == []
 
 
@@ -59,6 +67,10 @@ def test_real_daemon_pause_goto_and_resume(page, real):
     # Click the centre cell: the daemon starts a go-to to it and the page says so.
     x, y = page.evaluate("window.curiosom.project('mass', 0, 0.0, 0.0)")
     page.mouse.click(x, y)
+    # Early in a run the brain may know no way there yet: the page asks first, go anyway.
+    page.wait_for_selector("#confirm[open], #goto-info:not([hidden])", timeout=5000)
+    if page.locator("#confirm[open]").count():
+        page.click("#confirm-ok")
     page.wait_for_selector("#goto-info:not([hidden])", timeout=5000)
     assert "state 12" in page.locator("#goto-info").inner_text()
     info = real.runtime.status()["goto"]

@@ -69,6 +69,12 @@ export function wire() {
     commandGoto({ posture: p }, p);
   });
   $("#btn-cancel-goto").addEventListener("click", () => command("api/goto", { cancel: true }, "Cancel go-to"));
+  $("#speed-set").addEventListener("change", async (ev) => {
+    const v = ev.target.value;
+    const res = await command("api/speed", { speed: v === "fast" ? "fast" : Number(v) }, `Speed ${v === "fast" ? "fast" : "×" + v}`);
+    if (res && res.health) { S.status.robot = { ...(S.status.robot || {}), health: res.health }; }
+    ev.target.blur();
+  });
   $("#login-form").addEventListener("submit", (ev) => { ev.preventDefault(); finishLogin(true); });
   $("#login-cancel").addEventListener("click", () => finishLogin(false));
   $("#login").addEventListener("cancel", () => finishLogin(false));

@@ -16,7 +16,7 @@ export function setMode(mode) {
 export function isOffline() {
   return !S.connected && S.lostAt !== null;
 }
-export const CONTROLS = ["#btn-pause", "#btn-resume", "#btn-goto", "#btn-cancel-goto", "#btn-checkpoint", "#btn-stop", "#posture"];
+export const CONTROLS = ["#btn-pause", "#btn-resume", "#btn-goto", "#btn-cancel-goto", "#btn-checkpoint", "#btn-stop", "#posture", "#speed-set"];
 export function renderOffline() {
   const off = isOffline();
   document.body.classList.toggle("offline", off);
@@ -51,7 +51,7 @@ export function renderStatus() {
   const live = S.connected;
   $("#btn-pause").disabled = !live || mode === "paused" || mode === "stopped";
   $("#btn-resume").disabled = !live || mode === "learning" || mode === "goto";
-  for (const sel of ["#btn-goto", "#btn-checkpoint", "#btn-stop", "#posture"]) $(sel).disabled = !live;
+  for (const sel of ["#btn-goto", "#btn-checkpoint", "#btn-stop", "#posture", "#speed-set"]) $(sel).disabled = !live;
   $("#btn-cancel-goto").disabled = !live || mode !== "goto";
   const gi = $("#goto-info");
   const g = st.goto;
@@ -191,6 +191,14 @@ export function renderStrip() {
     speed = h.paced === false ? `fast${isNum(f) ? ` (×${fmt(f, 3)})` : ""}` : isNum(f) ? `×${fmt(f, 3)}` : "real time";
   } else if (S.status.robot && S.status.robot.kind) speed = "real robot";
   $("#st-speed").textContent = speed;
+  // The simulator's pace can be set from here; the select shows the setting, the text the measure.
+  const sel = $("#speed-set");
+  sel.hidden = !(h && h.kind === "sim");
+  if (!sel.hidden && document.activeElement !== sel) {
+    const v = h.paced === false ? "fast" : String(h.t_scale ?? 1);
+    if (![...sel.options].some((o) => o.value === v)) sel.appendChild(el("option", { value: v }, `×${v}`));
+    sel.value = v;
+  }
   const target = S.config && S.config.settings && S.config.settings.iterations;
   const leftItem = $("#st-left-item");
   leftItem.hidden = !isNum(target);
