@@ -195,7 +195,7 @@ class UvicornThread:
 
     def start(self) -> "UvicornThread":
         self.thread.start()
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 30  # the lifespan may start the 3D view: seconds on a busy machine
         while not self.server.started:
             if time.monotonic() > deadline or not self.thread.is_alive():
                 raise RuntimeError("uvicorn did not start")
@@ -568,7 +568,10 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
                 page = b.new_page(viewport={"width": 1280, "height": 800})
                 page.goto(d.url + f"/?token={REAL_TOKEN}")
                 time.sleep(seconds)
-                page.locator("#viser-frame").element_handle().content_frame().add_style_tag(content=hide)
+                try:  # a busy machine may not have built the frame yet: the picture goes without
+                    page.locator("#viser-frame").element_handle(timeout=5000).content_frame().add_style_tag(content=hide)
+                except Exception:
+                    pass
                 # Hover a cell so the picture shows the tooltip too.
                 x, y = page.evaluate("window.curiosom.project('mass', 0, 0.35, 0.55)")
                 page.mouse.move(x, y)

@@ -39,8 +39,11 @@ const MARK_COLORS = { start: "#5fb3f9", resume: "#3ecf8e", stop: "#ff5d5d", faul
   diverged: "#f5b942", rest: "#7fa8ff", goto: "#ff4fd8", speed: "#b0b7c6" };
 export const markColor = (kind) => MARK_COLORS[kind] || "#b0b7c6";
 function decadesIn(min, max) {
+  // A scale that is not (yet) positive and finite has no decades; never loop on it.
+  if (!(min > 0 && max > 0 && Number.isFinite(min) && Number.isFinite(max))) return [];
   const out = [];
-  for (let k = Math.ceil(Math.log10(min) - 1e-9); k <= Math.floor(Math.log10(max) + 1e-9); k++) out.push(Math.pow(10, k));
+  const k1 = Math.floor(Math.log10(max) + 1e-9);
+  for (let k = Math.max(Math.ceil(Math.log10(min) - 1e-9), k1 - 40); k <= k1; k++) out.push(Math.pow(10, k));
   return out;
 }
 const decade = (v) => (v >= 0.01 && v <= 1000 ? String(Number(v.toPrecision(1))) : v.toExponential(0).replace("e+", "e"));

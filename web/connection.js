@@ -114,12 +114,13 @@ export function connect() {
       attempt = 0;
       if (sock.tok) confirmToken(sock.tok);
       const wasLost = S.everLive && S.lostAt !== null;
+      const downMs = wasLost ? performance.now() - S.lostAt : 0;
       S.everLive = true;
       S.lostAt = null;
       S.connected = true;
       S.lastMessageAt = performance.now();
       setConn("live", "live");
-      if (wasLost) onDaemonBack();
+      if (wasLost) onDaemonBack(downMs);
     }
     handleMessage(msg);
   };
@@ -177,9 +178,20 @@ export function updateConnText() {
 }
 // The socket is back after a loss (a daemon restart, a network blip): catch up on what the
 // page missed besides the metrics (hello's catchUp does those).
-export function onDaemonBack() {
-  reloadViser();
+// A socket dropped for falling behind comes back at once; a restarted daemon takes seconds
+// (and its 3D view is a new server): only then is the frame rebuilt.
+const RESTART_MS = 1500;
+export function onDaemonBack(downMs) {
+  if (downMs >= RESTART_MS) reloadViser();
+  else loadConfigIfMoved();
   refreshSide();
+}
+// The 3D view's address may have changed even after a short gap: rebuild only if it did.
+async function loadConfigIfMoved() {
+  try {
+    const cfg = await api("GET", "api/config");
+    if (cfg && S.config && cfg.viser_url !== S.config.viser_url) reloadViser();
+  } catch (_) { /* the next reconnect tries again */ }
 }
 // The daemon answers at most `limit` rows per request (it may cap that lower): page through
 // a long history until a request brings nothing new.
