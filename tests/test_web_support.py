@@ -553,43 +553,46 @@ class RealDaemon:
 def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str = "13x3s") -> None:
     """docs/dashboard.png (1280x800), docs/dashboard-phone.png (390x844) and docs/viser.png from
     the real daemon after ``seconds`` of fast learning:
-    ``.venv/bin/python -m tests.test_web_support [seconds] [grid]``."""
+    ``.venv/bin/python -m tests.test_web_support [seconds] [grid]``.
+
+    The dashboard pictures are taken without the embedded 3D view: headless Chromium renders
+    viser's WebGL in software in the same process, and on a busy machine that stalls the page's
+    screenshot. The 3D view gets its own picture."""
     import tempfile  # noqa: PLC0415
 
     from playwright.sync_api import sync_playwright  # noqa: PLC0415
 
     # viser warns about software WebGL (headless has no GPU); not what the picture is for.
     hide = ".mantine-Notifications-root { display: none !important; }"
-    with tempfile.TemporaryDirectory() as tmp:
-        d = RealDaemon(Path(tmp), grid=grid, viser=True)
+    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=False)
         try:
-            with sync_playwright() as p:
-                b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-                page = b.new_page(viewport={"width": 1280, "height": 800})
-                page.goto(d.url + f"/?token={REAL_TOKEN}")
-                time.sleep(seconds)
-                try:  # a busy machine may not have built the frame yet: the picture goes without
-                    page.locator("#viser-frame").element_handle(timeout=5000).content_frame().add_style_tag(content=hide)
-                except Exception:
-                    pass
-                # Hover a cell so the picture shows the tooltip too.
-                x, y = page.evaluate("window.curiosom.project('mass', 0, 0.35, 0.55)")
-                page.mouse.move(x, y)
-                time.sleep(0.5)
-                page.screenshot(path=str(out / "dashboard.png"), full_page=True)
-                phone = b.new_page(viewport={"width": 390, "height": 844}, is_mobile=True, has_touch=True)
-                phone.goto(d.url + f"/?token={REAL_TOKEN}")
-                time.sleep(4)
-                phone.screenshot(path=str(out / "dashboard-phone.png"), full_page=False)
-                v = b.new_page(viewport={"width": 1280, "height": 800})
-                v.goto(d.runtime.viser_url)
-                v.wait_for_selector("canvas", timeout=20000)
-                time.sleep(4)
-                v.add_style_tag(content=hide)
-                v.screenshot(path=str(out / "viser.png"))
-                b.close()
+            page = b.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(d.url + f"/?token={REAL_TOKEN}")
+            time.sleep(seconds)
+            # Hover a cell so the picture shows the tooltip too.
+            x, y = page.evaluate("window.curiosom.project('mass', 0, 0.35, 0.55)")
+            page.mouse.move(x, y)
+            time.sleep(0.5)
+            page.screenshot(path=str(out / "dashboard.png"), full_page=True)
+            phone = b.new_page(viewport={"width": 390, "height": 844}, is_mobile=True, has_touch=True)
+            phone.goto(d.url + f"/?token={REAL_TOKEN}")
+            time.sleep(4)
+            phone.screenshot(path=str(out / "dashboard-phone.png"))
         finally:
             d.stop()
+        d = RealDaemon(Path(tmp) / "view", grid=grid, viser=True)
+        try:
+            v = b.new_page(viewport={"width": 1280, "height": 800})
+            v.goto(d.runtime.viser_url)
+            v.wait_for_selector("canvas", timeout=20000)
+            time.sleep(4)
+            v.add_style_tag(content=hide)
+            v.screenshot(path=str(out / "viser.png"))
+        finally:
+            d.stop()
+        b.close()
 
 
 if __name__ == "__main__":
