@@ -228,11 +228,11 @@ async def _announce(server: uvicorn.Server, settings: Settings, port: int) -> No
     host = settings.host if ":" not in settings.host else f"[{settings.host}]"
     log.info("learning with %s in %s", "fast simulation" if settings.fast and settings.robot == "sim"
              else settings.robot, settings.data_dir)
-    await asyncio.sleep(0.3)  # let start-up output (the 3D view's banner names its own port) go first
-    # The one print, last and set apart: the line a user (and the tests) look for.
+    # The one print, after all start-up output (the 3D view's banner, which names its own port,
+    # came during the lifespan) and set apart: the line a user (and the tests) look for.
     url = f"curiosom: dashboard at http://{host}:{port}/?token={settings.token}"
-    rule = "=" * min(len(url), 100)
-    print(f"\n{rule}\n{url}\n{rule}\n", flush=True)
+    # The URL first in this write: a reader going line by line (select + readline) sees it.
+    print(f"{url}\n{'^' * min(len(url), 100)} open this address (the 3D view is embedded in it)\n", flush=True)
 
 
 if __name__ == "__main__":  # python -m server.run ... behaves like `curiosom run ...`

@@ -114,18 +114,22 @@ export function connect() {
       attempt = 0;
       if (sock.tok) confirmToken(sock.tok);
       const wasLost = S.everLive && S.lostAt !== null;
-      const downMs = wasLost ? performance.now() - S.lostAt : 0;
+      // A restart: some reconnect attempt found nobody there, or the outage was long.
+      const restarted = wasLost && (S.failedReconnects > 0 || performance.now() - S.lostAt >= RESTART_MS);
+      sock.helloed = true;
+      S.failedReconnects = 0;
       S.everLive = true;
       S.lostAt = null;
       S.connected = true;
       S.lastMessageAt = performance.now();
       setConn("live", "live");
-      if (wasLost) onDaemonBack(downMs);
+      if (wasLost) onDaemonBack(restarted);
     }
     handleMessage(msg);
   };
   sock.onclose = (ev) => {
     if (ws !== sock) return; // replaced on purpose
+    if (!sock.helloed && S.everLive) S.failedReconnects = (S.failedReconnects || 0) + 1;
     S.connected = false;
     ws = null;
     if (S.lostAt === null) S.lostAt = performance.now();
@@ -178,11 +182,11 @@ export function updateConnText() {
 }
 // The socket is back after a loss (a daemon restart, a network blip): catch up on what the
 // page missed besides the metrics (hello's catchUp does those).
-// A socket dropped for falling behind comes back at once; a restarted daemon takes seconds
-// (and its 3D view is a new server): only then is the frame rebuilt.
+// A socket dropped for falling behind comes back at the first try; a restarted daemon is
+// away for a while (and its 3D view is a new server): only then is the frame rebuilt.
 const RESTART_MS = 1500;
-export function onDaemonBack(downMs) {
-  if (downMs >= RESTART_MS) reloadViser();
+export function onDaemonBack(restarted) {
+  if (restarted) reloadViser();
   else loadConfigIfMoved();
   refreshSide();
 }
