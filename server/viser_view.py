@@ -733,8 +733,8 @@ class ViserView:
         # Frame robot and maps together for browsers that connect from now on.
         far = MAP_CENTER[1] + (half - MAP_HALF) + self._layer_step * (n_layers - 1) + half
         mid = far / 2
-        # Aim at the middle of robot and maps: the control panel starts minimised (_build_gui).
-        self.server.initial_camera.look_at = (0.0, mid + 0.05 * far, 0.1)
+        # Aim right of the middle: viser's control panel floats over the right of the view.
+        self.server.initial_camera.look_at = (0.0, mid + 0.2 * far, 0.1)
         # Far enough back that the robot and the maps both fit a narrow view (the dashboard's).
         self.server.initial_camera.position = (0.55 + 0.6 * far, mid - 0.35 - 0.4 * far, 0.3 + 0.35 * far)
         for s in states:
@@ -817,9 +817,6 @@ class ViserView:
         # Dark to sit well inside the dashboard; no share button (it needs the internet).
         gui.configure_theme(control_layout="floating", control_width="small", dark_mode=True, show_logo=False,
                             show_share_button=False, brand_color=(0x5F, 0xB3, 0xF9))
-        # Minimised at first: embedded in the dashboard the panel would hide most of the view
-        # (the dashboard has the same controls); one click opens it.
-        gui.main_panel.minimize()
         self._status_md = gui.add_markdown("**mode** —  \n**iteration** —")
         with gui.add_folder("Control"):
             self._btn_pause = gui.add_button("Pause", color="yellow")

@@ -39,7 +39,6 @@ def test_viser_page_renders_and_its_buttons_call_back(browser, view):
     try:
         page.goto(view.url)
         page.wait_for_selector("canvas", timeout=20000)
-        page.get_by_role("button", name="Expand panel").click(timeout=20000)  # it starts minimised
         page.get_by_role("button", name="Pause").wait_for(timeout=20000)
         page.wait_for_selector("text=iteration", timeout=10000)  # our status markdown arrived
         time.sleep(1.0)  # let WebGL (software) draw a few frames

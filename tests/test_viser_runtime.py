@@ -60,7 +60,6 @@ def test_dashboard_shows_the_real_3d_view_and_its_pause_button_works(browser, re
         page.goto(real.url + f"/?token={REAL_TOKEN}")
         frame = page.frame_locator("#viser-frame")
         frame.locator("canvas").first.wait_for(timeout=20000)
-        frame.get_by_role("button", name="Expand panel").click(timeout=20000)  # it starts minimised
         frame.get_by_role("button", name="Pause").click(timeout=20000)
         assert wait_until(lambda: real.runtime.mode == "paused")
         page.wait_for_function("document.body.dataset.mode === 'paused'", timeout=10000)

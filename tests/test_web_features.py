@@ -76,7 +76,8 @@ def test_strip_charts_downloads_event_log_and_card(browser, tmp_path):
             pg.select_option("#overlay-run", "20261201-101010")
             pg.wait_for_function("window.curiosom.state.overlay && window.curiosom.state.overlay.rows.length === 40",
                                  timeout=5000)
-            assert "run 20261201-101010" in pg.locator("#chart-unvisited-s .u-legend").inner_text()
+            pg.wait_for_function("document.querySelector('#chart-unvisited-s .u-legend').textContent"
+                                 ".includes('run 20261201-101010')", timeout=5000)
             # The robot card in words, and the help panel.
             card = pg.locator("#robot-info").inner_text()
             assert "connection" in card and "faults" in card and "values" not in card
