@@ -21,6 +21,7 @@ from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ValidationError
 
+from server.api_history import router as history_router
 from server.commands import Command, GotoBody, Strict, run_command
 from server.deps import Authorized, RuntimeDep, SettingsDep, host_allowed, origin_allowed, token_ok
 from server.hub import until_first
@@ -417,6 +418,7 @@ def create_app(runtime: Runtime, settings: Settings, web_dir: Path | None = WEB_
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.add_middleware(HostCheck, settings=settings)
     app.include_router(api)
+    app.include_router(history_router)  # read-only: events, runs, export, go-to preview
     app.include_router(ws_router)
     app.include_router(view_router)
     if web_dir is not None and web_dir.is_dir():

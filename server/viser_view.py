@@ -270,6 +270,20 @@ def _quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+HEAD_RADIUS = 0.032  # metres; the Bioloid's head box is 4 x 5 x 4 cm
+HEAD_COLOR = (225, 228, 235)
+LEFT_TINT, RIGHT_TINT = (95, 179, 249), (255, 159, 28)  # the dashboard's accent and goal colours
+
+
+def _limb_color(name: str, base: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Left limbs tinted blue, right limbs orange (servos stay dark): which arm or leg is which
+    can be told apart from any side."""
+    tint = LEFT_TINT if name.startswith("l_") else RIGHT_TINT if name.startswith("r_") else None
+    if tint is None or max(base) < 90:  # the torso, and the dark servo cases
+        return base
+    return tuple(int(0.45 * b + 0.55 * t) for b, t in zip(base, tint))  # type: ignore[return-value]
+
+
 def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
     """The geom's shape in its own frame, or None for what is not drawn (planes, hfields)."""
     t = model.geom_type[g]
@@ -670,12 +684,17 @@ class ViserView:
         self.server.initial_camera.look_at = (0.0, 0.42, 0.12)
         r = self._robot
         self._geom_handles = []
+        self._head: tuple[int, Any] | None = None
         for g in r.geoms:
             mesh = _geom_mesh(r.model, g)
             name = mujoco.mj_id2name(r.model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
             self._geom_handles.append(sc.add_mesh_simple(
-                f"/robot/{g:03d}_{name}", vertices=mesh.vertices, faces=mesh.faces, color=r.color(g),
+                f"/robot/{g:03d}_{name}", vertices=mesh.vertices, faces=mesh.faces,
+                color=_limb_color(name, r.color(g)),
                 flat_shading=r.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX))
+            if name == "head":
+                # The model's head is a small box; a ball around it reads as a head at a glance.
+                self._head = (g, sc.add_icosphere("/robot_head", radius=HEAD_RADIUS, color=HEAD_COLOR))
         self._marker_state = sc.add_icosphere("/maps/marker/state", radius=0.018, color=STATE_COLOR, visible=False)
         self._marker_goal = sc.add_icosphere("/maps/marker/goal", radius=0.018, color=GOAL_COLOR, visible=False)
         self._marker_live = sc.add_icosphere("/maps/marker/live", radius=0.012, color=LIVE_COLOR, visible=False)
@@ -690,6 +709,8 @@ class ViserView:
             mujoco.mju_mat2Quat(q, r.data.geom_xmat[g])
             h.position = r.data.geom_xpos[g] - shift
             h.wxyz = q.copy()
+        if self._head is not None:
+            self._head[1].position = r.data.geom_xpos[self._head[0]] - shift
         # The live g(t) cursor: the tilt the body's accelerometer reads now.
         t = r.tilt() if tilt is None or len(tilt) < 2 else np.asarray(tilt, dtype=float)
         if t is not None and self._tiles and self._lift is not None:
