@@ -266,5 +266,5 @@ async def set_speed(runtime: RuntimeDep, body: SpeedBody) -> dict[str, Any]:
         robot.set_speed(None if speed == "fast" else float(speed))
     except BadConfigError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
-    runtime.store.log.event("speed", str(speed))
+    runtime.store.event("speed", str(speed))
     return {"ok": True, "speed": speed, "health": robot.health()}
