@@ -287,7 +287,8 @@ def plot_regain(sd: SettingData, path: Path) -> bool:
     for k, d in enumerate(sd.spec["regain"]):
         ys = np.asarray([[direction_rates(c, p).get(d) if direction_rates(c, p).get(d) is not None else np.nan
                           for p in pts] for c in sd.cells], dtype=float)
-        m = np.nanmean(ys, axis=0)
+        counts = np.sum(~np.isnan(ys), axis=0)
+        m = np.where(counts > 0, np.nansum(ys, axis=0) / np.maximum(counts, 1), np.nan)  # no trials: no point
         ax.plot(pts, m, "o-", color=COLORS[k % len(COLORS)], label=d)
     ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":")
     ax.set_xlabel("iterations after the arm was removed")
