@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import secrets
 import sqlite3
 import time
 from typing import TYPE_CHECKING, Any, Callable
@@ -79,6 +80,9 @@ class Runtime:
                  agent_config: dict[str, Any] | None = None) -> None:
         self.robot = robot
         self.agent = agent
+        # One id per daemon process: a page that sees a new one after a gap knows the daemon
+        # (and its 3D view server) restarted, however short the gap was.
+        self.boot = secrets.token_hex(8)
         self.store = store
         self.settings = settings
         self.hub = Hub(settings.ws_queue)
@@ -184,8 +188,8 @@ class Runtime:
         return {"geometry": self.geometry, **self.agent.maps()}
 
     def hello(self) -> dict[str, Any]:
-        return {"type": "hello", "status": self.status(), "geometry": self.geometry,
-                "maps": self.agent.maps()}
+        return {"type": "hello", "boot": self.boot, "status": self.status(),
+                "geometry": self.geometry, "maps": self.agent.maps()}
 
     def metrics_since(self, since: int, limit: int = 10_000) -> list[dict[str, Any]]:
         return self.store.log.metrics_since(since, limit)

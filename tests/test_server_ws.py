@@ -37,6 +37,7 @@ def test_hello_then_live_at_least_10_hz(sim) -> None:
     with client.websocket_connect("/ws") as ws:
         hello = ws.receive_json()
         assert hello["type"] == "hello"
+        assert hello["boot"] == runtime.boot and len(runtime.boot) == 16
         assert hello["status"]["mode"] == "paused"
         assert hello["geometry"]["n"] == len(hello["maps"]["mass"]) == runtime.agent.space.n
         t0 = time.monotonic()

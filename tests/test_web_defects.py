@@ -38,6 +38,7 @@ def serve(geometry=CART, **kw) -> FakeDaemon:
 
 def restart(d: FakeDaemon) -> None:
     """The daemon process comes back on the same port (its state kept, like a resume)."""
+    d.boot = f"boot-{int(d.boot.split('-')[1]) + 1}"  # a new process
     d.server = UvicornThread(d.app, port=d.server.port).start()
 
 
@@ -95,6 +96,13 @@ def test_a_dead_daemon_looks_offline_and_the_page_and_3d_view_come_back(desk, da
     daemon.viser_url = daemon.url + "/viser-stub"
     open_live(desk, daemon.url, TOKEN, 2)
     assert wait_until(lambda: daemon.viser_loads == 1)
+    # A socket dropped by the same daemon process (it fell behind, say), even for 2 s, keeps
+    # the 3D view: only a new process (a new boot id in hello) rebuilds it.
+    it_before = daemon.iteration
+    daemon.call(daemon.drop_clients(2.0))
+    desk.wait_for_function("n => Number(document.body.dataset.iteration) > n", arg=it_before, timeout=15000)
+    time.sleep(1.0)
+    assert daemon.viser_loads == 1, "the 3D view was rebuilt though the daemon never restarted"
     daemon.server.stop()
     desk.wait_for_function("document.body.dataset.conn === 'offline'", timeout=8000)
     assert desk.locator("#mode").inner_text().lower() == "offline"

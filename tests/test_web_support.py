@@ -246,6 +246,7 @@ class FakeDaemon:
         self.viser_loads = 0  # GET /viser-stub: how often the page (re)loaded its 3D view
         self.events: list[dict[str, Any]] = []  # the event log, oldest first
         self.started = time.time()
+        self.boot = "boot-0"  # the daemon process's id in hello; a test's restart changes it
         self.archived: dict[str, list[dict[str, Any]]] = {}  # run name -> its metrics rows
         self._clients: set[Any] = set()
         self._lock = threading.Lock()
@@ -493,7 +494,7 @@ class FakeDaemon:
             if given is not None and given != daemon.token:  # as server/app.py: after accept, 1008
                 await websocket.close(code=1008, reason="wrong token")
                 return
-            await websocket.send_json({"type": "hello", "status": daemon.status(),
+            await websocket.send_json({"type": "hello", "boot": daemon.boot, "status": daemon.status(),
                                        "geometry": daemon.geometry, "maps": daemon.maps()})
             daemon._clients.add(websocket)
             try:

@@ -114,8 +114,12 @@ export function connect() {
       attempt = 0;
       if (sock.tok) confirmToken(sock.tok);
       const wasLost = S.everLive && S.lostAt !== null;
-      // A restart: some reconnect attempt found nobody there, or the outage was long.
-      const restarted = wasLost && (S.failedReconnects > 0 || performance.now() - S.lostAt >= RESTART_MS);
+      // A restart: the daemon's process id changed (a daemon too old to send one: some
+      // reconnect attempt found nobody there, or the outage was long).
+      const newBoot = typeof msg.boot === "string" && S.boot !== null && msg.boot !== S.boot;
+      const restarted = wasLost && (newBoot || (typeof msg.boot !== "string"
+        && (S.failedReconnects > 0 || performance.now() - S.lostAt >= RESTART_MS)));
+      if (typeof msg.boot === "string") S.boot = msg.boot;
       sock.helloed = true;
       S.failedReconnects = 0;
       S.everLive = true;

@@ -23,6 +23,7 @@ export const S = {
   messages: 0, // websocket messages handled (but live samples)
   liveFrom: null, // the first iteration the current socket delivered
   everLive: false, // a socket has said hello since the page was opened
+  boot: null, // the daemon process's id from its last hello
   lostAt: null, // performance.now() when the socket was lost, null while live
   token: null,
   tokenConfirmed: false,
