@@ -333,7 +333,9 @@ class SphericalGrid(StateSpace):
         if t.shape[0] < 2 or not np.all(np.isfinite(t)):
             raise ValueError(f"tilt must hold at least 2 finite values, got {t.tolist()}")
         x, y = float(np.clip(t[0], -1, 1)), float(np.clip(t[1], -1, 1))
-        if t.shape[0] >= 3 and self.full_sphere:
+        if self.full_sphere:
+            if t.shape[0] < 3:
+                raise ValueError("the full-sphere grid needs a 3-axis tilt (up/down); got 2 values")
             z = float(np.clip(t[2], -1, 1))
             norm = math.sqrt(x * x + y * y + z * z) or 1.0
             x, y, z = x / norm, y / norm, z / norm
@@ -418,6 +420,22 @@ class GraphSpace(StateSpace):
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "shape": list(self.shape), "n": self.n, "dim_g": 1, "m": self.m,
                 "ra": 1, "layers": 1, "projection": "none", "states": [], "unreachable": []}
+
+
+def tilt_axes_problem(grid: str, axes: int) -> str | None:
+    """Why a grid cannot be used with a sensor of ``axes`` tilt axes, or None when it can.
+
+    Up/down sight (docs/algorithm.md L7): a 3-axis reading is only used by a state space over
+    the whole sphere (``AxBS``), and that space needs the third axis to tell up from down.
+    """
+    spec = GridSpec.parse(grid)
+    if axes == 3 and not spec.full_sphere:
+        return (f"grid {spec} reads 2 tilt axes, the body has 3; with --tilt-axes 3 use a "
+                f"full-sphere grid such as --grid 13x6S")
+    if axes != 3 and spec.full_sphere:
+        return (f"grid {spec} covers the whole sphere and needs a 3-axis tilt (--tilt-axes 3); "
+                f"a {axes}-axis body cannot tell up from down")
+    return None
 
 
 def make_space(grid: str, ra: int = 1) -> StateSpace:

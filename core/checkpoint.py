@@ -83,14 +83,14 @@ def dumps(obj: Any) -> str:
 
 def robot_identity(info: RobotInfo) -> dict[str, Any]:
     """What a checkpoint records of the robot it was learned on (checked on resume)."""
-    return {"kind": info.kind, "name": info.name, "dim_x": info.dim_x}
+    return {"kind": info.kind, "name": info.name, "dim_x": info.dim_x, "tilt_axes": info.tilt_axes}
 
 
 def checkpoint_header(agent_header: dict[str, Any], *, iteration: int, grid: str,
                       robot: dict[str, Any], last: dict[str, Any] | None = None) -> dict[str, Any]:
     """The header of a checkpoint file around ``agent.to_state()``'s own header.
 
-    ``robot`` is {kind, name, dim_x}; ``last`` is {state, g, g3} of the last observation.
+    ``robot`` is {kind, name, dim_x, tilt_axes}; ``last`` is {state, g, g3} of the last observation.
     One place for the layout, so the daemon and offline training write the same files.
     """
     return {"format": CHECKPOINT_FORMAT, "iteration": int(iteration), "grid": grid,
@@ -125,6 +125,11 @@ def read_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     return header, arrays
 
 
+def axes_of(robot: dict[str, Any]) -> int:
+    """The tilt axes a checkpoint's robot identity records (2 before they were recorded)."""
+    return int(robot.get("tilt_axes", 2))
+
+
 def check_compatible(header: dict[str, Any], expected: dict[str, Any], source: Path,
                      check_robot: bool = True) -> None:
     """Refuse a checkpoint that does not fit this run, with a message saying how to proceed."""
@@ -141,6 +146,11 @@ def check_compatible(header: dict[str, Any], expected: dict[str, Any], source: P
         raise CheckpointMismatchError(
             f"{source}: checkpoint has {robot.get('dim_x')} servos, robot {want['name']!r} has "
             f"{want['dim_x']}")
+    had, has = axes_of(robot), axes_of(want)
+    if had != has:
+        raise CheckpointMismatchError(
+            f"{source}: checkpoint was learned with a {had}-axis tilt sensor, this robot has {has}; "
+            f"up/down sight needs a brain of its own (--fresh)")
     if check_robot and (robot.get("kind"), robot.get("name")) != (want["kind"], want["name"]):
         raise CheckpointMismatchError(
             f"{source}: checkpoint was learned on robot {robot.get('kind')}/{robot.get('name')}, "

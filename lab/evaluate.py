@@ -16,7 +16,9 @@ Tests, each run ``--trials`` times from a freshly reset body lying on its back:
 - back -> sitting; back -> standing when the grid has a g3 layer.
 
 Targets of named postures: ``hardware.postures.NAMED_TILTS`` -> ``space.global_from_sensors``
--> ``space.state_of``. On a g3 grid the tilt names only a column of layers: standing is the
+-> ``space.state_of``. On a full-sphere grid (a 3-axis body, docs/algorithm.md L7) the target is
+the posture's up vector ``NAMED_UP`` instead, so sitting (head up) and "head" (on the head, the
+same 2-axis reading) are different states; see ``_sphere_target`` for targets on a ring edge. On a g3 grid the tilt names only a column of layers: standing is the
 top (stretched-legs) layer of the upright cell, sitting the best known (largest mass) of the
 other layers there, and a lying posture the best known layer of its cell.
 
@@ -30,6 +32,7 @@ import argparse
 import asyncio
 import json
 import logging
+import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -41,9 +44,10 @@ import numpy as np
 from brain import Agent
 from core.iteration import act, observe
 from hardware.errors import BadConfigError
-from hardware.postures import NAMED_TILTS
+from hardware.postures import NAMED_TILTS, NAMED_UP
 from hardware.sim.bioloid import SERVO_NAMES as BIOLOID_NAMES
-from lab.train import CONFIG_NAME, checkpoint_path, load_checkpoint, make_robot, one_line
+from core.checkpoint import axes_of
+from lab.train import CONFIG_NAME, check_tilt_axes, checkpoint_path, load_checkpoint, make_robot, one_line
 from server.cli import CliError
 
 log = logging.getLogger(__name__)
@@ -57,9 +61,14 @@ TESTS_ORDER = (*PAIRS, *ROLLS, *UPRIGHT)  # stable per-test seeds (hash() of a s
 
 
 # ----------------------------------------------------------------------------- targets
+BOUNDARY_RAD = np.radians(5.0)  # a full-sphere target this close to a ring edge may lie in either ring
+
+
 def target_state(agent: Agent, name: str) -> int:
     """The state a named posture's tilt falls in (see the module docstring for g3 grids)."""
     space = agent.space
+    if getattr(space, "full_sphere", False):
+        return _sphere_target(agent, name)
     tilt = np.asarray(UPRIGHT_TILT if name == "standing" else NAMED_TILTS[name], dtype=float)
     if space.dim_g == 2:
         if name == "standing":
@@ -73,6 +82,40 @@ def target_state(agent: Agent, name: str) -> int:
         cands = cands[:-1]
     mass = agent.som.m
     return max(cands, key=lambda s: (mass[s], -cands.index(s)))
+
+
+def _sphere_target(agent: Agent, name: str) -> int:
+    """A named up vector (``NAMED_UP``) on the full sphere (3 axes, docs/algorithm.md L7).
+
+    Lying postures sit on the equator, which is a ring edge when the number of rings is even
+    (13x6S): there the state of the up vector tilted by +-``BOUNDARY_RAD`` in theta may differ,
+    and the best known one (largest mass) is the target, as for the layers of a g3 grid.
+    """
+    if name not in NAMED_UP:
+        raise ValueError(f"no up vector for {name!r} on the full sphere; known: {', '.join(NAMED_UP)}")
+    space = agent.space
+    u = np.asarray(NAMED_UP[name], dtype=float)
+    u /= np.linalg.norm(u)
+    theta, phi = math.acos(max(-1.0, min(1.0, u[2]))), math.atan2(u[0], u[1])
+    cands: list[int] = []
+    for t in (theta, theta - BOUNDARY_RAD, theta + BOUNDARY_RAD):
+        t = min(math.pi, max(0.0, t))
+        v = np.array([math.sin(t) * math.sin(phi), math.sin(t) * math.cos(phi), math.cos(t)])
+        s = int(space.state_of(space.global_from_sensors(v))[0])
+        if s not in cands:
+            cands.append(s)
+    mass = agent.som.m
+    return max(cands, key=lambda s: (mass[s], -cands.index(s)))
+
+
+def target_names(agent: Agent) -> list[str]:
+    """The named postures whose target state a result lists (on the full sphere also "head")."""
+    names = ["back", *PAIRS, "sitting"]
+    if agent.space.dim_g == 3:
+        names.append("standing")
+    if getattr(agent.space, "full_sphere", False):
+        names.append("head")
+    return names
 
 
 # ----------------------------------------------------------------------------- a session
@@ -185,8 +228,13 @@ class Run:
         arm = sim.get("remove_arm")
         if arm is None and "arm removed" in name:
             arm = "left" if "left arm" in name else "right"
-        return make_robot(sim.get("model"), seed=seed, fast=True, remove_arm=arm,
-                          tilt_axes=int(sim.get("tilt_axes", 2)))
+        return make_robot(sim.get("model"), seed=seed, fast=True, remove_arm=arm, tilt_axes=self.tilt_axes)
+
+    @property
+    def tilt_axes(self) -> int:
+        """The body's accelerometer axes: the run's config, else the checkpoint's robot."""
+        sim = self.config.get("sim") or {}
+        return int(sim.get("tilt_axes") or axes_of(self.header.get("robot") or {}))
 
 
 def load_run(path: Path, config: dict[str, Any] | None = None) -> Run:
@@ -207,7 +255,9 @@ def load_run(path: Path, config: dict[str, Any] | None = None) -> Run:
         Agent.from_state(header["agent"], arrays)
     except (KeyError, ValueError) as exc:
         raise CliError(f"{checkpoint_path(path)}: {exc}") from exc
-    return Run(path, header, arrays, config)
+    run = Run(path, header, arrays, config)
+    check_tilt_axes(header["agent"]["config"]["grid"], run.tilt_axes, f"{checkpoint_path(path)}: ")
+    return run
 
 
 # ----------------------------------------------------------------------------- the tests
@@ -306,8 +356,7 @@ def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | No
     return {"run": str(path), "iteration": int(run.header.get("iteration", 0)),
             "grid": probe.config.grid, "robot": (run.header.get("robot") or {}).get("name"),
             "body": run.config.get("body"), "trials": trials, "seed": seed, "max_steps": steps,
-            "threshold": threshold, "targets": {n: target_state(probe, n) for n in ["back", *PAIRS, *[
-                u for u in UPRIGHT if u in tests]]},
+            "threshold": threshold, "targets": {n: target_state(probe, n) for n in target_names(probe)},
             "skipped": len(skipped), "directions": directions, "table": table_cells(directions, threshold),
             "records": records}
 

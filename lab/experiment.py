@@ -256,7 +256,8 @@ def check_bodies(exp: Experiment) -> None:
             continue
         args = check_options(s, Path(exp.source).name)
         try:
-            robot = make_robot(args.model, seed=0, fast=True, remove_arm=args.remove_arm)
+            robot = make_robot(args.model, seed=0, fast=True, remove_arm=args.remove_arm,
+                               tilt_axes=args.tilt_axes or 2)
         except BadConfigError as exc:
             raise CliError(f"setting {s.name}: {one_line(exc)}") from exc
         try:

@@ -42,9 +42,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from brain import Agent, AgentConfig, GridSpec
+from brain import Agent, AgentConfig, GridSpec, tilt_axes_problem
 from hardware.errors import BadConfigError
-from server.learner_flags import add_learner_arguments, continue_config, learner_options
+from server.learner_flags import add_learner_arguments, add_tilt_axes_argument, continue_config, learner_options
 from core.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
@@ -53,6 +53,7 @@ from core.checkpoint import (
     encode_checkpoint,
     read_checkpoint,
 )
+from core.checkpoint import axes_of
 from core.checkpoint import robot_identity as persisted_identity
 from core.iteration import act, observe
 from server.cli import CliError
@@ -214,6 +215,9 @@ class RunRecorder:
             "p_fail_hist": m["p_fail_hist"],
             "posture": obs.extra.get("posture"),  # ground truth of the simulator, not the agent's state
             "torso_height": obs.extra.get("torso_height"),
+            # the world's up in the sensor frame: whether the head was up or down, which a
+            # 2-axis sensor cannot tell (up/down blindness, docs/algorithm.md L7)
+            "sensor_up": _rounded(obs.extra.get("sensor_up")),
             "g": [round(float(v), 4) for v in g], "tilt": [round(float(v), 4) for v in obs.tilt],
             "g3": None if obs.g3 is None else round(float(obs.g3), 4),
             "divergences": robot_health.get("divergences", 0),
@@ -231,6 +235,10 @@ class RunRecorder:
         maps = self.agent.maps()
         self.snapshots.append({"iteration": self.agent.iteration, **maps,
                                "visits": self.agent.visits.tolist()})
+
+
+def _rounded(v: Any) -> list[float] | None:
+    return None if v is None else [round(float(c), 3) for c in v]
 
 
 def snapshot_points(n: int, k: int = N_SNAPSHOTS) -> list[int]:
@@ -339,7 +347,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=_positive_int, default=2000, metavar="N")
     p.add_argument("--seed", type=int, default=0, help="seed of the agent and the simulation")
     p.add_argument("--fast", action="store_true", help="do not pace the simulation to the wall clock")
-    p.add_argument("--grid", default=None, help='"5x5" (default), "13x3s", "7x7", "5x5x3"')
+    p.add_argument("--grid", default=None, help='"5x5" (default), "13x3s", "7x7", "5x5x3", "13x6S" (3 axes)')
     p.add_argument("--ra", type=_positive_int, default=None, help="action radius r_a (default 1)")
     p.add_argument("--chooser", choices=["ac", "acw0", "ra", "mass", "conn"], default=None,
                    help="AC (default), AC with w=0, random actions (Experiment 2), or section 6.2.3's mass / conn")
@@ -348,6 +356,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transition-model", choices=["success", "full"], default=None)
     p.add_argument("--model", default=None, metavar="FILE", help="MJCF body (default the Bioloid)")
     p.add_argument("--remove-arm", choices=["left", "right"], default=None, help="Experiment 3")
+    add_tilt_axes_argument(p)
     p.add_argument("--brain", type=Path, default=None, metavar="CHECKPOINT",
                    help="start from a pre-trained checkpoint (file or run directory)")
     p.add_argument("--t-move", type=_seconds, default=1.0, metavar="S")
@@ -363,6 +372,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_train)
 
 
+def check_tilt_axes(grid: str, axes: int, where: str = "") -> None:
+    """CliError with one line when ``grid`` cannot read a ``axes``-axis tilt (brain.states)."""
+    problem = tilt_axes_problem(grid, axes)
+    if problem:
+        raise CliError(f"{where}{problem}")
+
+
 def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]:
     """A fresh agent for this body, or the pre-trained one adapted to it; CliError if it cannot fit."""
     if args.grid is not None:
@@ -374,6 +390,7 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
         grid = args.grid or "5x5"
         if GridSpec.parse(grid).n3 > 1 and not info.has_g3:
             raise CliError(f"grid {grid} has a g3 layer but {info.name} has no leg servos for g3")
+        check_tilt_axes(grid, info.tilt_axes)
         try:
             cfg = AgentConfig(grid=grid, ra=args.ra or 1, dim_x=info.dim_x, seed=args.seed,
                               chooser=args.chooser or "ac",
@@ -384,6 +401,10 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
         return Agent(cfg), None
     header, arrays, path = load_checkpoint(args.brain)
     old = header["agent"].get("config", {})
+    had = axes_of(header.get("robot") or {})
+    if had != info.tilt_axes:
+        raise CliError(f"{path} was learned with a {had}-axis tilt sensor, this body has {info.tilt_axes}; "
+                       f"a brain does not carry over between them (train a new one)")
     for name, want in (("grid", args.grid), ("ra", args.ra), ("transition_model", args.transition_model)):
         if want is not None and old.get(name) != want:
             raise CliError(f"{path} was trained with {name}={old.get(name)!r}, this run asks for {want!r}")
@@ -398,6 +419,7 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
     agent_header = {**agent_header, "config": continue_config(cfg_d, args)}
     if GridSpec.parse(cfg_d["grid"]).n3 > 1 and not info.has_g3:
         raise CliError(f"{path} uses grid {cfg_d['grid']} with g3, but {info.name} has no leg servos for g3")
+    check_tilt_axes(cfg_d["grid"], info.tilt_axes, f"{path}: ")
     try:
         agent = Agent.from_state(agent_header, arrays)
     except (KeyError, ValueError) as exc:
@@ -418,7 +440,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.checkpoint_every < 0:
         raise CliError(f"--checkpoint-every must be >= 0 (0: only at the end), got {args.checkpoint_every}")
     try:
-        robot = make_robot(args.model, seed=args.seed, fast=args.fast, remove_arm=args.remove_arm)
+        robot = make_robot(args.model, seed=args.seed, fast=args.fast, remove_arm=args.remove_arm,
+                           tilt_axes=args.tilt_axes or 2)
     except BadConfigError as exc:
         raise CliError(one_line(exc)) from exc
     agent, adapt_msg = build_agent(args, robot.info)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from brain.metrics import failure_histogram
-from hardware.postures import NAMED_TILTS
+from hardware.postures import NAMED_TILTS, NAMED_UP, named_reading
 
 
 def _plt() -> Any:
@@ -43,7 +43,9 @@ def plot_mass_maps(path: Path, geometry: dict[str, Any], snapshots: list[dict[st
                              layout="constrained")
     vmax = max([max(s["mass"]) for s in snapshots] + [1e-9])
     states = geometry["states"]
-    marks = {name: space.project(np.asarray(t)) for name, t in NAMED_TILTS.items()}
+    sphere = getattr(space, "full_sphere", False)  # L7: the full sphere marks up vectors
+    marks = {name: space.project(np.asarray(named_reading(name, 3 if sphere else 2)))
+             for name in (NAMED_UP if sphere else NAMED_TILTS)}
     mappable = None
     for c, snap in enumerate(snapshots):
         mass = np.asarray(snap["mass"])

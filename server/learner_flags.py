@@ -46,6 +46,14 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="L6: 'stay' keeps gamma V(s_i) for a failure in Q")
 
 
+def add_tilt_axes_argument(p: argparse.ArgumentParser) -> None:
+    """``--tilt-axes 2|3`` of train and run: a sensor option of the simulated body, not a learner
+    option (L7 up/down sight, docs/algorithm.md); None when not given (2, the thesis)."""
+    p.add_argument("--tilt-axes", type=int, choices=[2, 3], default=None,
+                   help="accelerometer axes of the simulated body: 2 (thesis, default) or 3 for "
+                        "up/down sight, which needs a full-sphere grid such as 13x6S")
+
+
 def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     """Only the per-option flags that were given (the chooser is the command's own flag)."""
     return {k: getattr(args, k) for k in _FLAGS if getattr(args, k, None) is not None}

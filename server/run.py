@@ -25,7 +25,7 @@ from hardware.errors import BadConfigError
 from hardware.robot import Robot, RobotInfo
 from server.app import create_app
 from server.cli import CliError
-from server.learner_flags import add_learner_arguments, with_learner
+from server.learner_flags import add_learner_arguments, add_tilt_axes_argument, with_learner
 from server.persistence import (
     Resume,
     Store,
@@ -62,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--brain", type=Path, default=None, metavar="FILE", help="start from a pre-trained checkpoint")
     p.add_argument("--grid", default=None, help='state grid, e.g. "5x5", "7x7", "13x3s", "5x5x3"')
     p.add_argument("--iterations", type=int, default=None, metavar="N", help="stop after N iterations")
+    add_tilt_axes_argument(p)
     p.add_argument("--seed", type=int, default=None, help="seed of the agent and the simulation")
     p.add_argument("--paused", action="store_true", default=None,
                    help="start paused (e.g. to place the robot), resume from the dashboard")
@@ -78,7 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.speed == "fast":
         overrides["fast"] = True
     try:
-        settings = with_learner(load_settings(args.config, overrides), args)
+        settings = with_tilt_axes(with_learner(load_settings(args.config, overrides), args), args.tilt_axes)
         if isinstance(args.speed, float):
             if settings.robot != "sim":
                 raise BadConfigError("--speed is for the simulator; a real robot moves in real time")
@@ -103,6 +104,17 @@ def _speed(text: str) -> float | str:
     if not (value > 0 and value <= 1000):
         raise argparse.ArgumentTypeError(f"a number in (0, 1000] or 'fast', not {text!r}")
     return value
+
+
+def with_tilt_axes(settings: Settings, axes: int | None) -> Settings:
+    """``--tilt-axes``: the simulator's ``robot_options.tilt_axes`` (a real robot's come from its
+    description's ``[accelerometer] axes``)."""
+    if axes is None:
+        return settings
+    if settings.robot != "sim":
+        raise BadConfigError("--tilt-axes is for the simulator; a real robot's axes are "
+                             "[accelerometer] axes in its description")
+    return settings.model_copy(update={"robot_options": {**settings.robot_options, "tilt_axes": axes}})
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -194,6 +206,11 @@ def _prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume,
         settings = settings.model_copy(update={"token": load_or_create_token(store.dir)})
     robot = make_robot(settings)
     cfg = agent_config(settings, robot.info)
+    from brain.states import tilt_axes_problem
+
+    problem = tilt_axes_problem(settings.grid, robot.info.tilt_axes)
+    if problem:
+        raise BadConfigError(problem)
 
     def whole_brain(header: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
         agent_from_checkpoint(header, arrays, path, cfg)  # a damaged one falls back to .prev

@@ -36,7 +36,7 @@ import numpy as np
 from core.iteration import act, observe
 from hardware.errors import CommunicationError, CuriosomError, SimulationDivergedError
 from hardware.interlock import MotionPermit
-from hardware.postures import NAMED_TILTS
+from hardware.postures import NAMED_TILTS, named_reading
 from hardware.robot import Robot
 from hardware.thermal import RestRequired
 from server import sdnotify
@@ -451,7 +451,8 @@ class Runtime:
         if posture is not None:
             if posture not in NAMED_TILTS:
                 raise InvalidTargetError(f"unknown posture {posture!r}; known: {sorted(NAMED_TILTS)}")
-            tilt = np.asarray(NAMED_TILTS[posture], dtype=float)
+            # A full-sphere grid (3-axis body, L7) reads the posture's up vector, head up or down.
+            tilt = np.asarray(named_reading(posture, 3 if getattr(space, "full_sphere", False) else 2), dtype=float)
             # A g3 layer keeps the current stretch: the posture names only the tilt.
             g3 = (self._g3 if self._g3 is not None else 0.0) if space.dim_g == 3 else None
             g = space.global_from_sensors(tilt, g3)
