@@ -117,6 +117,21 @@ def with_tilt_axes(settings: Settings, axes: int | None) -> Settings:
     return settings.model_copy(update={"robot_options": {**settings.robot_options, "tilt_axes": axes}})
 
 
+def check_tilt_axes(grid: str, axes: Any) -> None:
+    """BadConfigError when the grid cannot read a tilt of ``axes`` axes (docs/algorithm.md L7).
+
+    A malformed grid or axes value is left to the check that names it (AgentConfig, SimRobot).
+    """
+    from brain.states import tilt_axes_problem
+
+    try:
+        problem = tilt_axes_problem(grid, axes) if axes in (2, 3) else None
+    except ValueError:
+        return
+    if problem:
+        raise BadConfigError(problem)
+
+
 def bind(host: str, port: int) -> socket.socket:
     """The listening socket for uvicorn; CliError with one line if it cannot be had."""
     try:
@@ -200,17 +215,15 @@ def prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume, 
 
 
 def _prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume, dict[str, Any]]:
+    if settings.robot == "sim":  # refused before the data directory is created
+        check_tilt_axes(settings.grid, settings.robot_options.get("tilt_axes", 2))
     store = Store(settings.data_dir)
     store.check_writable()
     if settings.token is None:
         settings = settings.model_copy(update={"token": load_or_create_token(store.dir)})
     robot = make_robot(settings)
     cfg = agent_config(settings, robot.info)
-    from brain.states import tilt_axes_problem
-
-    problem = tilt_axes_problem(settings.grid, robot.info.tilt_axes)
-    if problem:
-        raise BadConfigError(problem)
+    check_tilt_axes(settings.grid, robot.info.tilt_axes)  # a real robot's axes are in its description
 
     def whole_brain(header: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
         agent_from_checkpoint(header, arrays, path, cfg)  # a damaged one falls back to .prev
