@@ -2,7 +2,8 @@
 
 ``python -m lab.updown DIR...`` reads runs of ``curiosom train`` (or an experiment directory,
 whose cells it finds) and tables, per run, how often the learner was in its "sitting" state
-(``lab.evaluate.target_state``) with the head down. A 2-axis sensor reads sitting (head up) and
+(``lab.evaluate.target_state``), and in any state it takes for upright (``upright_states``), with
+the head down. A 2-axis sensor reads sitting (head up) and
 standing on the head (head down) alike, so its sitting state takes both; on the full sphere of a
 3-axis body the two are different states, and "head" is a state of its own.
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,14 @@ def head(row: dict[str, Any]) -> str | None:
     return "up" if up[2] > UPRIGHT else "down" if up[2] < -UPRIGHT else "level"
 
 
+def upright_states(space: Any) -> set[int]:
+    """States of a spherical grid whose ring centre is head up by ``UPRIGHT`` (cos theta > 0.6):
+    where the learner believes the torso is upright. Empty for other grids."""
+    if getattr(space, "kind", "") != "spherical":
+        return set()
+    return {i for i, (r, _c) in enumerate(space.k) if math.cos((r - 0.5) * space.d_theta) > UPRIGHT}
+
+
 def blindness(run_dir: Path) -> dict[str, Any]:
     """The counts of one run (see the module docstring)."""
     run = load_run(run_dir)
@@ -42,6 +52,8 @@ def blindness(run_dir: Path) -> dict[str, Any]:
     if any(head(r) is None for r in rows):
         raise ValueError(f"{run_dir}: metrics rows without sensor_up (made before it was recorded?)")
     in_sit = [r for r in rows if r["state"] == sit]
+    upright = upright_states(agent.space)
+    in_up = [r for r in rows if r["state"] in upright]
     down = [r for r in rows if head(r) == "down"]
     cfg = agent.config
     return {
@@ -52,6 +64,7 @@ def blindness(run_dir: Path) -> dict[str, Any]:
         "in_sitting": len(in_sit),
         "in_sitting_head_up": sum(1 for r in in_sit if head(r) == "up"),
         "in_sitting_head_down": sum(1 for r in in_sit if head(r) == "down"),
+        "in_upright": len(in_up), "in_upright_head_down": sum(1 for r in in_up if head(r) == "down"),
         "head_down": len(down),
         "head_down_states": sorted({int(r["state"]) for r in down}),
     }
@@ -70,13 +83,15 @@ def runs_in(path: Path) -> list[Path]:
 
 def table(results: list[dict[str, Any]]) -> str:
     lines = ["| run | grid | axes | seed | states visited | iterations in the sitting state | "
-             "of them head up | of them head down | head-down iterations | their states |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "of them head up | of them head down | in upright states | of them head down | "
+             "head-down iterations | their states |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         name = "/".join(Path(r["run"]).parts[-2:])
         lines.append(f"| {name} | {r['grid']} | {r['tilt_axes']} | {r['seed']} | {r['visited_states']}/{r['n_states']} "
                      f"| {r['in_sitting']} (state {r['sitting_state']}) | {r['in_sitting_head_up']} | "
-                     f"{r['in_sitting_head_down']} | {r['head_down']} | "
+                     f"{r['in_sitting_head_down']} | {r['in_upright']} | {r['in_upright_head_down']} | "
+                     f"{r['head_down']} | "
                      f"{', '.join(map(str, r['head_down_states'])) or '–'} |")
     return "\n".join(lines)
 

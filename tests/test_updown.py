@@ -15,7 +15,7 @@ from core.checkpoint import CheckpointMismatchError, check_compatible
 from hardware.sim import SimRobot
 from hardware.sim.scripts import SCRIPTS, run_script
 from lab.evaluate import evaluate_run, target_state
-from lab.updown import blindness
+from lab.updown import blindness, upright_states
 from server.cli import main as cli_main
 from server.persistence import read_checkpoint
 from tests.fakes import daemon
@@ -103,6 +103,14 @@ def test_three_axis_train_and_evaluate_on_the_bioloid(tmp_path: Path, capsys):
     b = blindness(out)
     assert b["tilt_axes"] == 3 and b["iterations"] == 12 and b["sitting_state"] != b["head_state"]
     assert b["in_sitting"] >= b["in_sitting_head_up"] + b["in_sitting_head_down"]
+    assert b["in_upright_head_down"] == 0  # with 3 axes a head-down reading is never an upright state
+
+
+def test_upright_states_are_the_head_up_polar_rings():
+    for grid in ("13x3s", "13x6S"):
+        space = Agent(AgentConfig(grid=grid)).space
+        assert sorted({int(space.k[i][0]) for i in upright_states(space)}) == [1, 2]  # 15 and 45 degrees
+    assert upright_states(Agent(AgentConfig()).space) == set()
 
 
 def test_grid_and_axes_must_agree(tmp_path: Path, capsys):
