@@ -16,11 +16,12 @@ Tests, each run ``--trials`` times from a freshly reset body lying on its back:
 - back -> sitting; back -> standing when the grid has a g3 layer.
 
 Targets of named postures: ``hardware.postures.NAMED_TILTS`` -> ``space.global_from_sensors``
--> ``space.state_of``. On a full-sphere grid (a 3-axis body, docs/algorithm.md L7) the target is
-the posture's up vector ``NAMED_UP`` instead, so sitting (head up) and "head" (on the head, the
-same 2-axis reading) are different states; see ``_sphere_target`` for targets on a ring edge. On a g3 grid the tilt names only a column of layers: standing is the
+-> ``space.state_of``. On a g3 grid the tilt names only a column of layers: standing is the
 top (stretched-legs) layer of the upright cell, sitting the best known (largest mass) of the
-other layers there, and a lying posture the best known layer of its cell.
+other layers there, and a lying posture the best known layer of its cell. On a full-sphere grid
+(a 3-axis body, docs/algorithm.md L7) the target is the posture's up vector ``NAMED_UP``, so
+sitting (head up) and "head" (on the head, the same 2-axis reading) are different states; see
+``_sphere_target`` for targets on a ring edge.
 
 The thesis-style cell (section 5.3.3): "yes" when both directions work, "->" only a -> b,
 "<-" only b -> a, "-" neither; a direction works when its success rate is >= ``--threshold``.
@@ -42,11 +43,11 @@ from typing import Any
 import numpy as np
 
 from brain import Agent
+from core.checkpoint import axes_of
 from core.iteration import act, observe
 from hardware.errors import BadConfigError
 from hardware.postures import NAMED_TILTS, NAMED_UP
 from hardware.sim.bioloid import SERVO_NAMES as BIOLOID_NAMES
-from core.checkpoint import axes_of
 from lab.train import CONFIG_NAME, check_tilt_axes, checkpoint_path, load_checkpoint, make_robot, one_line
 from server.cli import CliError
 

@@ -49,11 +49,11 @@ from core.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
     atomic_write,
+    axes_of,
     checkpoint_header,
     encode_checkpoint,
     read_checkpoint,
 )
-from core.checkpoint import axes_of
 from core.checkpoint import robot_identity as persisted_identity
 from core.iteration import act, observe
 from server.cli import CliError
@@ -404,7 +404,7 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
     had = axes_of(header.get("robot") or {})
     if had != info.tilt_axes:
         raise CliError(f"{path} was learned with a {had}-axis tilt sensor, this body has {info.tilt_axes}; "
-                       f"a brain does not carry over between them (train a new one)")
+                       f"continue it with --tilt-axes {had}, or train a new brain for this body")
     for name, want in (("grid", args.grid), ("ra", args.ra), ("transition_model", args.transition_model)):
         if want is not None and old.get(name) != want:
             raise CliError(f"{path} was trained with {name}={old.get(name)!r}, this run asks for {want!r}")
