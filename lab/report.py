@@ -23,6 +23,7 @@ from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, effect_words, 
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
 STATE_POINTS = (100, 500, 1000, 2000)
+CURVE_POINTS = 250  # iterations per setting kept in results.json "curves" (the dashboard's --compare)
 THRESHOLD = 0.5
 ALPHA = 0.05
 SHORT = {"back<->right": "right", "back<->left": "left", "back<->belly": "belly", "rotate cw<->ccw": "roll",
@@ -597,8 +598,24 @@ def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
     lines += comparison_section(comps)
     lines += timing(settings)
     data = {"experiment": exp_name, "specs": [sp for sp, _ in loaded], "settings": results, "comparisons": comps,
-            "cells": {s.name: {"ok": s.seeds, "failed": [c["seed"] for c in s.bad]} for s in settings}}
+            "cells": {s.name: {"ok": s.seeds, "failed": [c["seed"] for c in s.bad]} for s in settings},
+            "curves": curves_summary(settings)}
     return "\n".join(lines).rstrip() + "\n", data
+
+
+def curves_summary(settings: list[SettingData]) -> dict[str, Any]:
+    """Per training setting, the curves over its seeds (mean, smallest, largest) at about
+    CURVE_POINTS iterations: what ``curiosom run --compare DIR`` overlays when DIR has no cells."""
+    from server.api_history import aggregate_curves
+
+    out = {}
+    for sd in settings:
+        curves = [c["curve"] for c in sd.cells if isinstance(c.get("curve"), dict)]
+        if sd.is_train and curves:
+            n = min(len(c["iteration"]) for c in curves)
+            out[sd.name] = aggregate_curves(curves, int(sd.cells[0]["n_states"]), int(sd.cells[0]["n_sa"]),
+                                            step=max(1, n // CURVE_POINTS))
+    return out
 
 
 def write_report(dirs: list[Path], out: Path | None = None) -> list[Path]:

@@ -7,6 +7,10 @@
 - ``GET /api/export/metrics?format=csv|jsonl&run=``: a whole run's iterations as one download.
 - ``GET /api/goto/preview``: what a go-to would start with (target, p(reach)) without starting it.
 - ``POST /api/speed`` (token): the simulator's pace, ``{"speed": 4}`` or ``{"speed": "fast"}``.
+- ``GET /api/experiments``: the ``curiosom experiment`` output directories given with
+  ``curiosom run --compare DIR`` (or ``compare = [...]`` in the config file), with their settings.
+- ``GET /api/experiments/{id}/curves?setting=&since=&limit=``: one setting's curves over its
+  seeds per iteration (mean, smallest and largest), paged like ``/api/metrics``.
 
 Like every GET route the reads need no token; the speed is a command and needs it. The SQLite reads use their own read-only connection
 on a worker thread (or, for the download, page by page in Starlette's thread pool), so a long
@@ -16,11 +20,12 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import functools
 import io
 import json
 import re
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -30,7 +35,7 @@ from pydantic import Field
 
 from hardware.errors import BadConfigError
 from server.commands import Posture, Strict
-from server.deps import Authorized, RuntimeDep
+from server.deps import Authorized, RuntimeDep, SettingsDep
 from server.persistence import CONFIG_NAME, DB_NAME
 from server.runtime import InvalidTargetError
 
@@ -148,6 +153,154 @@ def _csv(db: Path) -> Iterator[str]:
     yield buf.getvalue()
 
 
+# ------------------------------------------------------------------ experiment reports
+# The layout `curiosom experiment` writes (lab/experiment.py; server/ does not import lab/).
+EXP_SPEC, EXP_RESULTS, EXP_CELLS, EXP_CELL = "experiment.json", "results.json", "cells", "cell.json"
+# The per-iteration curves of a cell (cell.json "curve") and what the charts draw from them.
+CURVE_KEYS = ("visited_states", "visited_sa", "mean_p_fail")
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise BadConfigError(f"{path}: unreadable ({exc})") from exc
+
+
+def experiment_spec(d: Path) -> dict[str, Any]:
+    """The spec of the experiment output directory ``d`` (its experiment.json, else the first spec
+    in results.json); BadConfigError, one line, when ``d`` is not such a directory."""
+    d = Path(d)
+    if not d.is_dir():
+        raise BadConfigError(f"--compare {d}: no such directory")
+    spec = _read_json(d / EXP_SPEC)
+    if spec is None:
+        results = _read_json(d / EXP_RESULTS)
+        specs = results.get("specs") if isinstance(results, dict) else None
+        spec = specs[0] if isinstance(specs, list) and len(specs) == 1 else None
+    if not (isinstance(spec, dict) and isinstance(spec.get("settings"), list)
+            and all(isinstance(s, dict) and isinstance(s.get("name"), str) for s in spec["settings"])):
+        raise BadConfigError(f"--compare {d}: not a `curiosom experiment` output "
+                             f"(no {EXP_SPEC}, and no {EXP_RESULTS} of one experiment)")
+    train = [s for s in spec["settings"] if s.get("command", "train") == "train"]
+    if not train:
+        raise BadConfigError(f"--compare {d}: experiment {spec.get('name')!r} has no training setting, so no curves")
+    if not any(_curve_sources(d, s["name"]) for s in train):
+        raise BadConfigError(f"--compare {d}: experiment {spec.get('name')!r} has no curves yet "
+                             f"(no finished {EXP_CELLS}/<setting>/seed-N/{EXP_CELL}, no \"curves\" in {EXP_RESULTS})")
+    return spec
+
+
+def _curve_sources(d: Path, setting: str) -> int:
+    """How many seeds' curves there are for ``setting`` (cells, or the results.json summary)."""
+    n = sum(1 for _ in (d / EXP_CELLS / setting).glob(f"seed-*/{EXP_CELL}"))
+    if n:
+        return n
+    results = _read_json(d / EXP_RESULTS) if (d / EXP_RESULTS).exists() else None
+    curves = (results or {}).get("curves", {}).get(setting) if isinstance(results, dict) else None
+    return int(curves.get("seeds", 0)) if isinstance(curves, dict) else 0
+
+
+def aggregate_curves(curves: Sequence[dict[str, Any]], n_states: int, n_sa: int,
+                     step: int = 1) -> dict[str, Any]:
+    """Mean, smallest and largest over seeds at each iteration, over the iterations every seed
+    has, for every ``CURVE_KEYS`` and for the unvisited counts the dashboard draws (n - visited).
+    ``step`` keeps every step-th iteration (and the last). Columns: ``iteration`` and, per
+    key, ``key``, ``key_lo``, ``key_hi``."""
+    n = min((len(c["iteration"]) for c in curves), default=0)
+    if n == 0:
+        return {"seeds": 0, "iteration": []}
+    idx = list(range(0, n, max(1, step)))
+    if idx[-1] != n - 1:
+        idx.append(n - 1)
+    out: dict[str, Any] = {"seeds": len(curves), "n_states": n_states, "n_sa": n_sa,
+                           "iteration": [int(curves[0]["iteration"][i]) for i in idx]}
+    totals = {"visited_states": ("unvisited_states", n_states), "visited_sa": ("unvisited_sa", n_sa)}
+    for key in CURVE_KEYS:
+        cols = [[float(c[key][i]) for c in curves] for i in idx]
+        names = [(key, lambda v: v)]
+        if key in totals:
+            name, total = totals[key]
+            names.append((name, lambda v, t=total: t - v))
+        for name, f in names:
+            vals = [[f(v) for v in col] for col in cols]
+            out[name] = [round(sum(v) / len(v), 6) for v in vals]
+            out[name + "_lo"] = [round(min(v), 6) for v in vals]
+            out[name + "_hi"] = [round(max(v), 6) for v in vals]
+    return out
+
+
+def _cell_curves(d: Path, spec: dict[str, Any], setting: str) -> dict[str, Any] | None:
+    seeds = set(spec.get("seeds", []))
+    cells = []
+    for p in (d / EXP_CELLS / setting).glob(f"seed-*/{EXP_CELL}"):
+        try:
+            c = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue  # a cell being written
+        if c.get("status") == "ok" and isinstance(c.get("curve"), dict) and (not seeds or c.get("seed") in seeds):
+            cells.append(c)
+    if not cells:
+        return None
+    cells.sort(key=lambda c: c["seed"])
+    out = aggregate_curves([c["curve"] for c in cells], int(cells[0]["n_states"]), int(cells[0]["n_sa"]))
+    out["seed_list"] = [c["seed"] for c in cells]
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _setting_curves(d: Path, setting: str, stamp: tuple[float, ...]) -> dict[str, Any] | None:
+    """One setting's aggregated curves: from its cells when there are any, else from the
+    ``curves`` results.json keeps (lab/report.py). Cached per directory and file times."""
+    spec = experiment_spec(d)
+    if not any(s["name"] == setting for s in spec["settings"]):
+        return None
+    got = _cell_curves(d, spec, setting)
+    if got is None:
+        results = _read_json(d / EXP_RESULTS)
+        got = (results or {}).get("curves", {}).get(setting) if isinstance(results, dict) else None
+    return got
+
+
+def _stamp(d: Path, setting: str) -> tuple[float, ...]:
+    paths = [d / EXP_RESULTS, d / EXP_CELLS / setting, *(d / EXP_CELLS / setting).glob(f"seed-*/{EXP_CELL}")]
+    return tuple(p.stat().st_mtime if p.exists() else 0.0 for p in paths)
+
+
+def _experiments(dirs: Sequence[Path]) -> list[dict[str, Any]]:
+    out = []
+    for i, d in enumerate(dirs):
+        try:
+            spec = experiment_spec(d)
+        except BadConfigError as exc:  # removed or rewritten since the daemon started
+            out.append({"id": i, "dir": str(d), "error": str(exc)})
+            continue
+        settings = [{"name": s["name"], "iterations": s.get("iterations"), "seeds": _curve_sources(d, s["name"])}
+                    for s in spec["settings"] if s.get("command", "train") == "train"]
+        out.append({"id": i, "dir": str(d), "name": spec.get("name"), "title": spec.get("title"),
+                    "section": spec.get("section"), "settings": [s for s in settings if s["seeds"]]})
+    return out
+
+
+def _curve_page(d: Path, setting: str, since: int, limit: int) -> dict[str, Any] | None:
+    got = _setting_curves(d, setting, _stamp(d, setting))
+    if got is None:
+        return None
+    its = got["iteration"]
+    cols = [k for k in got if isinstance(got[k], list) and len(got[k]) == len(its) and k != "iteration"]
+    rows = []
+    for i, it in enumerate(its):
+        if it > since:
+            rows.append({"iteration": it, **{k: got[k][i] for k in cols}})
+            if len(rows) == limit:
+                break
+    return {"seeds": got.get("seeds"), "seed_list": got.get("seed_list"), "n_states": got.get("n_states"),
+            "n_sa": got.get("n_sa"), "curves": rows,
+            "next": rows[-1]["iteration"] if len(rows) == limit and rows[-1]["iteration"] != its[-1] else None}
+
+
 # ------------------------------------------------------------------ routes
 def _iteration_at(con: sqlite3.Connection, t: float, lo: int, hi: int) -> int:
     """The last iteration committed at or before time ``t`` (lo - 1 if none): a binary search
@@ -209,6 +362,32 @@ async def run_metrics(runtime: RuntimeDep, name: str, since: int = Query(-1, des
     rows = await asyncio.to_thread(
         _query, db, "SELECT metrics FROM iterations WHERE iteration > ? ORDER BY iteration LIMIT ?", (since, limit))
     return {"run": name, "metrics": [json.loads(r["metrics"]) for r in rows]}
+
+
+@router.get("/experiments")
+async def experiments(settings: SettingsDep) -> dict[str, Any]:
+    """The experiment output directories to compare with (``--compare``), each with the
+    training settings that have curves and how many seeds each has."""
+    return {"experiments": await asyncio.to_thread(_experiments, settings.compare)}
+
+
+@router.get("/experiments/{exp_id}/curves")
+async def experiment_curves(settings: SettingsDep, exp_id: int, setting: str,
+                            since: int = Query(-1, description="iterations > since"),
+                            limit: int = Query(10_000, ge=1, le=100_000)) -> dict[str, Any]:
+    """One setting's curves per iteration over its seeds: for visited/unvisited states and
+    state-actions and the mean failure probability, the mean (``key``) and the smallest and
+    largest seed (``key_lo``, ``key_hi``). ``next`` is the ``since`` of the following page."""
+    if not 0 <= exp_id < len(settings.compare):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no experiment {exp_id}; see /api/experiments")
+    d = Path(settings.compare[exp_id])
+    try:
+        page = await asyncio.to_thread(_curve_page, d, setting, since, limit)
+    except BadConfigError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
+    if page is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"experiment {exp_id} has no curves for setting {setting!r}")
+    return {"experiment": exp_id, "setting": setting, **page}
 
 
 @router.get("/export/metrics")

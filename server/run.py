@@ -23,6 +23,7 @@ import uvicorn
 
 from hardware.errors import BadConfigError
 from hardware.robot import Robot, RobotInfo
+from server.api_history import experiment_spec
 from server.app import create_app
 from server.cli import CliError
 from server.learner_flags import add_learner_arguments, with_learner
@@ -67,6 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start paused (e.g. to place the robot), resume from the dashboard")
     p.add_argument("--no-viser", dest="viser", action="store_false", default=None, help="no 3D view")
     p.add_argument("--viser-port", type=int, default=None, metavar="PORT", help="port of the 3D view (default 8080)")
+    p.add_argument("--compare", type=Path, action="append", default=None, metavar="DIR",
+                   help="a `curiosom experiment` output to overlay on the dashboard's charts (repeatable)")
     add_learner_arguments(p, chooser=True)
     p.set_defaults(func=cmd_run)
 
@@ -74,7 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     overrides = {k: getattr(args, k) for k in ("robot", "data_dir", "host", "port", "fast", "fresh",
                                                "brain", "grid", "iterations", "seed", "viser", "paused",
-                                               "viser_port")}
+                                               "viser_port", "compare")}
     if args.speed == "fast":
         overrides["fast"] = True
     try:
@@ -85,6 +88,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             # The simulator's own pacing factor (robot_options.t_scale), paced again if --fast was set.
             settings = settings.model_copy(update={
                 "fast": False, "robot_options": {**settings.robot_options, "t_scale": args.speed}})
+        for d in settings.compare:  # before anything starts: a wrong DIR is one line, exit 2
+            experiment_spec(d)
         prepared = prepare(settings)
     except BadConfigError as exc:
         raise CliError(str(exc)) from exc

@@ -70,6 +70,7 @@ class Settings(BaseModel):
     viser: bool = True  # start the 3D view if server.viser_view is installed
     viser_port: int = Field(8080, ge=0, le=65535)
     allowed_hosts: tuple[str, ...] = ()  # extra host names a browser may use to reach us
+    compare: tuple[Path, ...] = ()  # `curiosom experiment` output dirs the dashboard can overlay
     agent: dict[str, Any] = Field(default_factory=dict)  # extra brain.AgentConfig fields
     robot_options: dict[str, Any] = Field(default_factory=dict)  # backend keyword arguments
 

@@ -465,6 +465,10 @@ class FakeDaemon:
                             "ended": daemon.started - 60, "grid": daemon.geometry["kind"]})
             return {"runs": out}
 
+        @app.get("/api/experiments")
+        async def experiments() -> dict[str, Any]:
+            return {"experiments": []}
+
         @app.get("/api/runs/{name}/metrics")
         async def run_metrics(name: str, since: int = -1, limit: int = 10_000) -> dict[str, Any]:
             if name not in daemon.archived:

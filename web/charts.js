@@ -28,7 +28,8 @@ export function tickLabel(ctx, text, x, y, left, right) {
 // A line chart over iterations, drawn by uPlot (web/vendor/uplot, loaded before the modules).
 // uPlot thins a long series to what the pixels can show, gives the legend with live values,
 // drag-to-zoom and double-click-to-reset; this class adds the wheel (zoom around the cursor,
-// shift or a sideways wheel pans), a log scale, the event markers, overlays of another run, and
+// shift or a sideways wheel pans), a log scale, the event markers, overlays of another run or of an
+// experiment's setting (mean and band over its seeds), and
 // PNG/CSV downloads. Noisy series (KL rewards) are drawn twice: raw, faint (the spikes: the
 // band between the minima and maxima a pixel column holds) and as a running mean over ~1% of
 // the run.
@@ -77,20 +78,45 @@ export class LineChart {
         names.push(s);
       }
     }
+    // Overlays: an archived run (S.overlay, dashed) and an experiment's setting (S.compare:
+    // its mean over seeds, dotted, and the band between the smallest and the largest seed).
+    const tables = [cols];
     const ov = S.overlay;
     if (ov && Array.isArray(ov.rows) && ov.rows.length) {
-      const ox = ov.rows.map((m) => m.iteration);
-      const ocols = [ox, ...this.series.map((s) => ov.rows.map((m) => pos(m[s.key])))];
-      const joined = uPlot.join([cols, ocols]);
+      tables.push([ov.rows.map((m) => m.iteration), ...this.series.map((s) => ov.rows.map((m) => pos(m[s.key])))]);
       for (const s of this.series) names.push({ ...s, overlay: ov.name });
-      return { data: joined, names };
     }
-    return { data: cols, names };
+    const cmp = S.compare;
+    const keys = this.series.filter((s) => cmp && cmp.rows.length && isNum(cmp.rows[0][s.key]));
+    if (keys.length) {
+      const t = [cmp.rows.map((m) => m.iteration)];
+      for (const s of keys) {
+        for (const part of ["", "_lo", "_hi"]) t.push(cmp.rows.map((m) => pos(m[s.key + part])));
+        names.push({ ...s, compare: cmp.label, part: "mean" }, { ...s, compare: cmp.label, part: "lo" },
+          { ...s, compare: cmp.label, part: "hi" });
+      }
+      tables.push(t);
+    }
+    return { data: tables.length > 1 ? uPlot.join(tables) : cols, names };
+  }
+
+  // uPlot's bands (fill between the largest and the smallest seed) for the compare series.
+  bandsOpts(names) {
+    const bands = [];
+    names.forEach((n, i) => {
+      if (n.compare && n.part === "hi") bands.push({ series: [i + 1, i], fill: "rgba(120, 220, 200, 0.13)" });
+    });
+    return bands;
   }
 
   seriesOpts(names) {
     return names.map((n) => {
       if (n.overlay) return { label: `${n.label} · run ${n.overlay}`, stroke: "#c9ced8", width: 1.2, dash: [5, 4], spanGaps: true, points: { show: false } };
+      if (n.compare) {
+        const fmtv = (u, v) => (v == null ? "—" : this.opts.percent ? `${(100 * v).toFixed(1)}%` : fmt(v, 3));
+        if (n.part === "mean") return { label: `${n.label} · ${n.compare}, mean`, stroke: "#78dcc8", width: 1.6, dash: [2, 3], spanGaps: true, points: { show: false }, value: fmtv };
+        return { label: `${n.compare}, ${n.part === "lo" ? "smallest" : "largest"} seed`, stroke: "rgba(120, 220, 200, 0.35)", width: 0.8, spanGaps: true, points: { show: false }, value: fmtv };
+      }
       if (n.raw) return { label: `${n.label}, raw (band)`, stroke: n.color + "66", width: 1, points: { show: false } };
       const label = n.mean ? `${n.label}, mean of ${n.mean}` : n.label;
       return { label, stroke: n.color, width: n.width || 1.5, points: { show: false },
@@ -126,6 +152,7 @@ export class LineChart {
             : o.percent ? `${Math.round(v * 100)}%` : fmt(v, 3))) },
       ],
       series: [{ label: "iteration", value: (u, v) => (v == null ? "—" : String(v)) }, ...this.seriesOpts(names)],
+      bands: this.bandsOpts(names),
       hooks: {
         draw: [(u) => this.drawMarks(u)],
         setScale: [(u, key) => { if (key === "x") this.noteZoom(u); }],
@@ -216,7 +243,7 @@ export class LineChart {
     this.host.dataset.scale = this.log ? "log" : "linear";
     const width = Math.max(120, Math.floor(this.host.clientWidth));
     const { data: cols, names } = this.columns(rows);
-    const layout = `${this.log}|${names.map((n) => n.label + (n.raw ? "r" : n.mean ? "m" + n.mean : n.overlay || "")).join(",")}`;
+    const layout = `${this.log}|${names.map((n) => n.label + (n.raw ? "r" : n.mean ? "m" + n.mean : n.overlay || (n.compare ? n.compare + n.part : ""))).join(",")}`;
     if (layout !== this.layout || !this.u) {
       this.build(names, width);
       this.layout = layout;

@@ -1,5 +1,5 @@
 /* The researcher's panels: the event log (and the charts' markers from it), the run history
- * overlay, and the downloads (each chart as PNG and CSV; the whole run from the daemon's
+ * overlay, the comparison with an experiment (curiosom run --compare DIR), and the downloads (each chart as PNG and CSV; the whole run from the daemon's
  * /api/export/metrics, which streams it page by page). */
 import { redrawCharts } from "./app.js";
 import { HIST_BINS, markColor, pfailHistogram } from "./charts.js";
@@ -70,6 +70,7 @@ export function wirePanels(charts) {
     logBtn.blur();
   });
   $("#overlay-run").addEventListener("change", (ev) => setOverlay(ev.target.value));
+  $("#compare-exp").addEventListener("change", (ev) => setCompare(ev.target.value));
   loadEvents();
   setInterval(() => { if (S.connected) loadEvents(); }, EVENTS_PERIOD_MS);
 }
@@ -139,5 +140,63 @@ async function setOverlay(name) {
   }
   S.overlay = { name, rows };
   toast(`Overlay: run ${name}, ${rows.length} iterations`);
+  redrawCharts();
+}
+
+// ------------------------------------------------------------------ experiment comparison
+// The experiments given with `curiosom run --compare DIR` (GET /api/experiments, fixed while
+// the daemon runs): one option per training setting; the choice is drawn as its mean over the
+// seeds with the band between the smallest and the largest seed.
+export async function loadExperiments() {
+  let res;
+  try { res = await api("GET", "api/experiments"); } catch (_) { return; }
+  S.experiments = res && Array.isArray(res.experiments) ? res.experiments : [];
+  const sel = $("#compare-exp");
+  const key = JSON.stringify(S.experiments.map((e) => [e.id, e.name, (e.settings || []).map((s) => [s.name, s.seeds])]));
+  if (sel.dataset.key === key) return;
+  sel.dataset.key = key;
+  const keep = sel.value;
+  sel.innerHTML = "";
+  sel.appendChild(el("option", { value: "" }, "none"));
+  for (const e of S.experiments) {
+    if (!e.settings || !e.settings.length) continue;
+    const group = el("optgroup", { label: `${e.name}${e.section ? " (thesis " + e.section + ")" : ""}` });
+    for (const s of e.settings) {
+      group.appendChild(el("option", { value: `${e.id}/${s.name}` }, `${e.name} · ${s.name} · ${s.seeds} seeds`));
+    }
+    sel.appendChild(group);
+  }
+  $("#compare-pick").hidden = !S.experiments.some((e) => e.settings && e.settings.length);
+  sel.value = [...sel.options].some((o) => o.value === keep) ? keep : "";
+}
+
+async function setCompare(value) {
+  if (!value) {
+    S.compare = null;
+    redrawCharts();
+    return;
+  }
+  const cut = value.indexOf("/");
+  const id = value.slice(0, cut), setting = value.slice(cut + 1);
+  const exp = S.experiments.find((e) => String(e.id) === id);
+  const rows = [];
+  let seeds = null;
+  try {
+    let since = -1;
+    for (let page = 0; page < OVERLAY_MAX_PAGES; page++) {
+      const res = await api("GET", `api/experiments/${id}/curves?setting=${encodeURIComponent(setting)}&since=${since}&limit=${OVERLAY_PAGE}`);
+      const got = res && Array.isArray(res.curves) ? res.curves.filter((m) => m && isNum(m.iteration)) : [];
+      seeds = res ? res.seeds : seeds;
+      rows.push(...got);
+      if (!got.length || res.next == null) break;
+      since = res.next;
+    }
+  } catch (e) {
+    toast(`Could not load ${setting}: ${e.message}`, "error");
+    return;
+  }
+  const label = `${exp ? exp.name : "experiment"} ${setting}`;
+  S.compare = { id, setting, label, seeds, rows };
+  toast(`Compare: ${label}, mean of ${seeds} seeds, ${rows.length} iterations`);
   redrawCharts();
 }

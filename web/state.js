@@ -29,6 +29,9 @@ export const S = {
   tokenConfirmed: false,
   aimShown: false, // the aimed-at goal is drawn (not while paused: nothing is aimed at)
   config: null, // GET /api/config
+  overlay: null, // an archived run drawn over the charts: {name, rows}
+  experiments: [], // GET /api/experiments (curiosom run --compare DIR)
+  compare: null, // an experiment's setting drawn over the charts: {id, setting, label, seeds, rows}
   chartsDirty: true,
 };
 

@@ -1,6 +1,6 @@
 /* What the top bar, the status strip, the robot card and the 3D view frame show. */
 import { api } from "./connection.js";
-import { renderRuns } from "./panels.js";
+import { loadExperiments, renderRuns } from "./panels.js";
 import { $, MAX_EVENTS, S, el, fmt, isNum } from "./state.js";
 
 // ------------------------------------------------------------------ status display
@@ -231,6 +231,7 @@ export async function refreshSide() {
   } catch (_) { S.runs = []; }
   renderStrip();
   renderRuns();
+  loadExperiments();
 }
 
 // ------------------------------------------------------------------ 3D view
