@@ -10,9 +10,15 @@ Actions:
   error bit. Rest at least ``min_cooldown_s`` and until every servo is below ``resume_below_c``.
 - ``"rest"``: the thesis schedule (section 5.1: runs of 500 iterations, then 10 minutes of
   rest for the servos to cool down), independent of temperatures.
+
+``as_dict()`` (the robot's ``health()["thermal"]``) also forecasts the next forced rest while
+moving: the scheduled one (iterations left, at the pace of the recent iterations) or, if sooner,
+the hottest servo reaching the limit at its recent rate of warming (a straight line through the
+readings of the last ``TREND_WINDOW_S``). None of it changes a decision.
 """
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -24,6 +30,8 @@ ERRBIT_OVERHEAT = 0x04
 ERRBIT_OVERLOAD = 0x20
 
 Action = Literal["ok", "cooldown", "rest"]
+TREND_WINDOW_S = 120.0  # readings the warming rate and the pace are estimated from
+MIN_WARMING_C_PER_S = 1e-3  # slower than 3.6 C an hour counts as not warming
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,8 @@ class ThermalGuard:
         self._since: float | None = None  # when the current non-ok episode began
         self._last_rest_iteration = 0
         self.episodes = 0  # how many cooldowns and rests so far, for health()
+        # (now, iteration, hottest deg C) of the readings while moving, for the forecast
+        self._recent: deque[tuple[float, int, float | None]] = deque()
 
     @property
     def current(self) -> ThermalDecision:
@@ -80,6 +90,17 @@ class ThermalGuard:
 
         ``iteration`` counts the moves so far, for the every-N-iterations rest schedule.
         """
+        d = self._decide(temps, error_bits, now, iteration)
+        if d.ok:
+            self._recent.append((now, iteration, max(temps.values()) if temps else None))
+            while self._recent and now - self._recent[0][0] > TREND_WINDOW_S:
+                self._recent.popleft()
+        else:
+            self._recent.clear()  # a rest or cooldown starts the trend anew
+        return d
+
+    def _decide(self, temps: Mapping[int, float], error_bits: Mapping[int, int], now: float,
+                iteration: int) -> ThermalDecision:
         hot = tuple(sorted(
             {i for i, t in temps.items() if t >= self.temperature_limit_c}
             | {i for i, b in error_bits.items() if b & (ERRBIT_OVERHEAT | ERRBIT_OVERLOAD)}
@@ -133,8 +154,39 @@ class ThermalGuard:
         self._current = d
         return d
 
+    def next_rest(self) -> dict[str, object]:
+        """The forecast of the next forced rest, as of the last reading: ``next_rest_in_s``
+        (None when no rest is due or the pace is not known yet), ``next_rest_in_iterations``
+        (the schedule's), ``next_rest_why`` ("schedule", "temperature" or None: no rest due)."""
+        out: dict[str, object] = {"next_rest_in_s": None, "next_rest_in_iterations": None, "next_rest_why": None}
+        if not self._current.ok or not self._recent:
+            return out
+        t1, it1, hot1 = self._recent[-1]
+        t0, it0, _ = self._recent[0]
+        per_it = (t1 - t0) / (it1 - it0) if it1 > it0 else None
+        candidates: list[tuple[float | None, str]] = []
+        if self.rest_every:
+            left = max(0, self.rest_every - (it1 - self._last_rest_iteration))
+            out["next_rest_in_iterations"] = left
+            candidates.append((left * per_it if per_it is not None else None, "schedule"))
+        pts = [(t, h) for t, _, h in self._recent if h is not None]
+        if len(pts) >= 3 and hot1 is not None and pts[-1][0] - pts[0][0] > 0:
+            mt = sum(t for t, _ in pts) / len(pts)
+            mh = sum(h for _, h in pts) / len(pts)
+            var = sum((t - mt) ** 2 for t, _ in pts)
+            slope = sum((t - mt) * (h - mh) for t, h in pts) / var if var > 0 else 0.0
+            if slope > MIN_WARMING_C_PER_S:
+                candidates.append((max(0.0, (self.temperature_limit_c - hot1) / slope), "temperature"))
+        if not candidates:
+            return out
+        known = [c for c in candidates if c[0] is not None]
+        secs, why = min(known, key=lambda c: c[0]) if known else candidates[0]  # type: ignore[arg-type,return-value]
+        out["next_rest_in_s"], out["next_rest_why"] = secs, why
+        return out
+
     def as_dict(self) -> dict[str, object]:
         d = self._current
         return {"action": d.action, "reason": d.reason, "resume_at": d.resume_at,
                 "hot": list(d.hot), "episodes": self.episodes,
-                "limit_c": self.temperature_limit_c, "resume_below_c": self.resume_below_c}
+                "limit_c": self.temperature_limit_c, "resume_below_c": self.resume_below_c,
+                **self.next_rest()}

@@ -145,6 +145,8 @@ def test_the_page_overlays_an_experiment_setting(browser, experiment: Path, tmp_
             pg.select_option("#compare-exp", "")
             pg.wait_for_function("!window.curiosom.charts[0].u.series.some(s => s.label.includes('tinycmp'))",
                                  timeout=5000)
+            # (the simulator's robot card: no thermal model, so no rest is due)
+            pg.wait_for_function("document.querySelector('#robot-info').textContent.includes('no rest due')", timeout=8000)
             assert pg.errors == []
     finally:
         d.stop()

@@ -124,12 +124,22 @@ export function robotCard(robot, status) {
   if (th) {
     let t = th.action || "—";
     if (th.action && th.action !== "ok") t += `${th.reason ? ": " + th.reason : ""}${isNum(th.resume_in_s) ? ` · moves again in ${duration(th.resume_in_s)}` : ""}`;
-    else if (isNum(th.next_rest_in)) t += ` · next rest in ${th.next_rest_in} it`;
     rows.push(["thermal", t, th.action && th.action !== "ok" ? "warn" : ""]);
-  }
+    if (!th.action || th.action === "ok") rows.push(["next rest", nextRest(th), isNum(th.next_rest_in_s) && th.next_rest_in_s < 60 ? "warn" : ""]);
+  } else if (h.kind === "sim") rows.push(["next rest", "no rest due (simulated servos do not heat)", ""]);
   const fault = (status && status.fault) || h.fault || h.error;
   rows.push(["faults", fault ? String(fault) : "none", fault ? "bad" : ""]);
   return rows;
+}
+// The thermal guard's forecast (hardware/thermal.py): the scheduled rest or the hottest servo
+// reaching its limit at its recent rate of warming, whichever comes first.
+function nextRest(th) {
+  if (!th.next_rest_why) return "no rest due";
+  const its = isNum(th.next_rest_in_iterations) ? `${th.next_rest_in_iterations} it` : "";
+  const why = th.next_rest_why === "temperature"
+    ? `hottest servo reaches ${isNum(th.limit_c) ? fmt(th.limit_c, 3) + " °C" : "its limit"}`
+    : `scheduled${its ? ", " + its : ""}`;
+  return isNum(th.next_rest_in_s) ? `in ${duration(th.next_rest_in_s)} (${why})` : `after ${its || "?"} (${why})`;
 }
 export function renderRobot(robot) {
   const dl = $("#robot-info");
