@@ -51,6 +51,7 @@ MAP_CENTER = np.array([0.0, 0.75, 0.0])  # beside the robot, towards its left
 LAYER_GAP = 0.16  # between the maps of g3 layers
 TILE_MIN = 0.004  # height of a tile with the lowest V_S, so its colour still shows
 TILE_MAX = 0.12  # height of the tile with the highest V_S
+REPLAY_POSES = 100  # the GUI's replay slider scrubs the poses of the last this many iterations
 EDGE = 0.08  # longest tile edge in tilt units before it is split (keeps curved tiles on the sphere)
 
 
@@ -511,6 +512,13 @@ class ViserView:
         self.frames = 0  # pushes done, for tests and diagnostics
         self.maps_pushed: tuple[Any, ...] | None = None  # the last maps drawn
         self.errors = 0
+        # Replay: the pose drawn when each iteration arrived (its observed posture), newest last;
+        # while the GUI's "Live" box is off the robot shows one of them instead of the live pose.
+        self.history: deque[tuple[int, dict[str, Any]]] = deque(maxlen=REPLAY_POSES)
+        self._last_pose: dict[str, Any] | None = None
+        self._replaying: list[tuple[int, dict[str, Any]]] | None = None  # the history frozen for scrubbing
+        self.replayed: int | None = None  # the iteration whose pose is drawn while replaying
+        self._gui_quiet = False  # set while the view itself sets a GUI value
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self._build_scene()
@@ -665,13 +673,49 @@ class ViserView:
             if "geometry" in pending:
                 self._set_geometry(pending["geometry"])
             if "pose" in pending:
-                p = pending["pose"]
-                self._robot.pose(p["qpos"], p["joints"], p["root_quat"], p["root_pos"], p["tilt"])
-                self._push_pose(p["tilt"])
+                self._last_pose = pending["pose"]
+                if self._replaying is None:
+                    self._draw_pose(self._last_pose)
             if "maps" in pending:
                 self._push_maps(*pending["maps"])
             if "status" in pending:
                 self._push_status(pending["status"])
+                it = pending["status"].get("iteration")
+                if isinstance(it, int) and self._last_pose is not None and (not self.history or self.history[-1][0] != it):
+                    self.history.append((it, self._last_pose))
+                    self._replay_info()
+            if "replay" in pending:
+                self._replay(pending["replay"])
+
+    def _draw_pose(self, p: dict[str, Any]) -> None:
+        self._robot.pose(p["qpos"], p["joints"], p["root_quat"], p["root_pos"], p["tilt"])
+        self._push_pose(p["tilt"])
+
+    def _replay(self, back: int | None) -> None:
+        """Draw the pose of ``-back`` iterations ago (0: the newest kept), or go live (None)."""
+        if back is None:
+            self._replaying, self.replayed = None, None
+            if self._last_pose is not None:
+                self._draw_pose(self._last_pose)
+            self._replay_info()
+            return
+        if self._replaying is None:  # freeze: new iterations must not shift what is scrubbed
+            self._replaying = list(self.history)
+        if not self._replaying:
+            self._replay_info()
+            return
+        i = max(0, len(self._replaying) - 1 + min(0, int(back)))
+        self.replayed, pose = self._replaying[i]
+        self._draw_pose(pose)
+        self._replay_info()
+
+    def _replay_info(self) -> None:
+        if self.replayed is not None:
+            text = f"showing iteration **{self.replayed}** (untick *Live* to scrub, tick it to follow)"
+        else:
+            text = f"live · {len(self.history)} iterations kept to replay"
+        if self._replay_md.content != text:
+            self._replay_md.content = text
 
     # -- scene
     def _build_scene(self) -> None:
@@ -824,6 +868,8 @@ class ViserView:
         # Dark to sit well inside the dashboard; no share button (it needs the internet).
         gui.configure_theme(control_layout="floating", control_width="small", dark_mode=True, show_logo=False,
                             show_share_button=False, brand_color=(0x5F, 0xB3, 0xF9))
+        # Not minimised (gui.main_panel.minimize()): in the dashboard's frame, under software
+        # WebGL, expanding it again stalled the frame for close to a minute (docs/dashboard.md).
         self._status_md = gui.add_markdown("**mode** —  \n**iteration** —")
         with gui.add_folder("Control"):
             self._btn_pause = gui.add_button("Pause", color="yellow")
@@ -833,10 +879,35 @@ class ViserView:
             self._btn_cancel = gui.add_button("Cancel go-to")
         gui.add_markdown("Tiles: height = V<sub>S</sub>, colour = mass.  \n"
                          "Cyan: last state, orange: goal, white: g(t).  \nClick a tile to go there.")
+        with gui.add_folder("Replay", expand_by_default=False):
+            self._replay_live = gui.add_checkbox("Live", initial_value=True,
+                                                 hint="untick to hold the robot at a pose of the last iterations")
+            self._replay_slider = gui.add_slider("Iterations ago", min=-(REPLAY_POSES - 1), max=0, step=1,
+                                                 initial_value=0, hint="0: the newest kept pose")
+            self._replay_md = gui.add_markdown("live")
+        self._replay_live.on_update(self._replay_changed)
+        self._replay_slider.on_update(self._replay_changed)
         self._btn_pause.on_click(lambda e: self._press(e, "pause"))
         self._btn_resume.on_click(lambda e: self._press(e, "resume"))
         self._btn_goto.on_click(lambda e: self._press(e, "goto", {"posture": self._dd_posture.value}))
         self._btn_cancel.on_click(lambda e: self._press(e, "goto", {"cancel": True}))
+
+    def _replay_changed(self, event: Any) -> None:
+        """The Live box or the slider moved (viser's thread): only queue it for the update
+        thread, which owns the drawn pose. Moving the slider leaves Live. It changes what
+        every viewer of this view sees, so like the buttons it needs an authorized client."""
+        if self._gui_quiet:
+            return
+        if not self.client_authorized(getattr(event, "client_id", None)):
+            self.refused += 1
+            return
+        if getattr(event, "target", None) is self._replay_slider and self._replay_live.value:
+            self._gui_quiet = True
+            try:
+                self._replay_live.value = False
+            finally:
+                self._gui_quiet = False
+        self._put("replay", None if self._replay_live.value else int(self._replay_slider.value))
 
     def client_authorized(self, client_id: int | None) -> bool:
         """Whether the viser client ``client_id`` may press buttons (see ``control_header``).

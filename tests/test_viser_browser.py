@@ -40,7 +40,8 @@ def test_viser_page_renders_and_its_buttons_call_back(browser, view):
         page.goto(view.url)
         page.wait_for_selector("canvas", timeout=20000)
         page.get_by_role("button", name="Pause").wait_for(timeout=20000)
-        page.wait_for_selector("text=iteration", timeout=10000)  # our status markdown arrived
+        # our status markdown arrived (the visible one: the collapsed Replay folder has the word too)
+        page.locator("text=iteration >> visible=true").first.wait_for(timeout=20000)
         time.sleep(1.0)  # let WebGL (software) draw a few frames
         px = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).reshape(-1, 3).astype(int)
         # The fixture's chest is the only red thing (0.8, 0.2, 0.2): its pixels mean the robot

@@ -264,3 +264,53 @@ def test_feed_takes_protocol_messages_and_keeps_the_newest():
         assert (state, goal) == (4, 5) and v_s[0] == 9
         assert v._status == {"mode": "goto", "iteration": 9, "state": 4, "goal": 5}
         np.testing.assert_allclose(v._robot.data.qpos, exact)  # qpos_source wins over joints
+
+
+def test_replay_slider_holds_a_pose_of_the_last_100_iterations():
+    from server.viser_view import REPLAY_POSES
+
+    v = ViserView("127.0.0.1", free_port(), FIXTURE_MJCF, cartesian_geometry(3, 3), rate_hz=1000)
+    try:
+        def joints(i: int) -> list[float]:
+            return [0.004 * i, -0.003 * i]
+
+        for i in range(1, 121):  # each iteration arrives with the pose observed then
+            v.update_pose(joints(i), tilt=[0.0, -1.0])
+            v.update_status({"mode": "learning", "iteration": i})
+            wait_frames(v)
+        assert len(v.history) == REPLAY_POSES == 100
+        assert [it for it, _ in v.history] == list(range(21, 121))
+        assert "100 iterations kept" in v._replay_md.content
+        # Moving the slider leaves Live and draws the pose of that many iterations back.
+        v._replay_slider.value = -7
+        wait_frames(v)
+        assert v._replay_live.value is False and v.replayed == 113
+        np.testing.assert_allclose(v._robot.data.qpos[7:9], joints(113))
+        # New iterations neither move the drawn robot nor shift what the slider points at.
+        v.update_pose(joints(121), tilt=[0.0, -1.0])
+        v.update_status({"iteration": 121})
+        wait_frames(v)
+        np.testing.assert_allclose(v._robot.data.qpos[7:9], joints(113))
+        v._replay_slider.value = -99
+        wait_frames(v)
+        assert v.replayed == 21 and "iteration **21**" in v._replay_md.content
+        np.testing.assert_allclose(v._robot.data.qpos[7:9], joints(21))
+        # Live again: the newest pose, and the history has gone on meanwhile.
+        v._replay_live.value = True
+        wait_frames(v)
+        assert v.replayed is None and v.history[-1][0] == 121
+        np.testing.assert_allclose(v._robot.data.qpos[7:9], joints(121))
+        assert v.errors == 0
+    finally:
+        v.close()
+
+
+def test_replay_needs_an_authorized_client():
+    v = ViserView("127.0.0.1", free_port(), FIXTURE_MJCF, cartesian_geometry(3, 3),
+                  control_header=("x-curiosom-view", "secret"))
+    try:
+        v._replay_slider.value = -3  # a change with no authenticated client behind it
+        time.sleep(0.2)
+        assert v.replayed is None and v.refused == 1
+    finally:
+        v.close()
