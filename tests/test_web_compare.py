@@ -121,7 +121,7 @@ def test_the_page_overlays_an_experiment_setting(browser, experiment: Path, tmp_
     d = RealDaemon(tmp_path / "live", compare=[experiment])
     try:
         with new_page(browser, 1280, 800) as pg:
-            open_live(pg, d.url, REAL_TOKEN, 2)
+            open_live(pg, d.url, REAL_TOKEN, 12)  # past the experiment's 9 iterations: all of it is drawn
             pg.wait_for_selector("#compare-pick:not([hidden]) option[value='0/a']", state="attached", timeout=8000)
             assert "tinycmp · a · 2 seeds" in pg.locator("#compare-exp").inner_text()
             pg.select_option("#compare-exp", "0/a")
@@ -132,7 +132,8 @@ def test_the_page_overlays_an_experiment_setting(browser, experiment: Path, tmp_
                                  timeout=5000)
             labels = pg.evaluate("window.curiosom.charts.map(c => c.u.series.map(s => s.label))")
             for chart, name in zip(labels[:3], ("unvisited states", "unvisited state-actions", "mean p(fail)")):
-                assert f"{name} · tinycmp a, mean" in chart and "tinycmp a, smallest seed" in chart
+                assert f"{name} · tinycmp a, mean (band: smallest to largest seed)" in chart
+                assert "tinycmp a, smallest seed" in chart
                 assert "tinycmp a, largest seed" in chart
             assert not any("tinycmp" in s for s in labels[3])
             assert pg.evaluate("window.curiosom.charts[0].u.bands.length") == 1
@@ -140,6 +141,10 @@ def test_the_page_overlays_an_experiment_setting(browser, experiment: Path, tmp_
             it9 = pg.evaluate("""(() => { const u = window.curiosom.charts[0].u;
                 const i = u.series.findIndex(s => s.label.includes('tinycmp a, mean'));
                 const j = u.data[0].indexOf(9); return u.data[i][j]; })()""")
+            # the band's edges are drawn but kept out of the legend
+            hidden = pg.evaluate("""[...document.querySelectorAll('#chart-unvisited-s .u-legend .u-series')]
+                .filter(r => r.style.display === 'none').map(r => r.textContent)""")
+            assert len(hidden) == 2 and all("seed" in h for h in hidden)
             cells = _cells(experiment)
             assert it9 == pytest.approx(25 - sum(c["curve"]["visited_states"][8] for c in cells) / 2)
             pg.select_option("#compare-exp", "")

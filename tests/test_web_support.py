@@ -562,7 +562,9 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
 
     The dashboard pictures are taken without the embedded 3D view: headless Chromium renders
     viser's WebGL in software in the same process, and on a busy machine that stalls the page's
-    screenshot. The 3D view gets its own picture."""
+    screenshot. The 3D view gets its own picture (a smaller viewport: software WebGL is slow).
+    The desktop picture compares the run with Experiment 1's spherical 13x3 setting
+    (docs/experiments/exp1, ``--compare``)."""
     import tempfile  # noqa: PLC0415
 
     from playwright.sync_api import sync_playwright  # noqa: PLC0415
@@ -571,11 +573,17 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
     hide = ".mantine-Notifications-root { display: none !important; }"
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=False)
+        exp1 = ROOT / "docs" / "experiments" / "exp1"
+        compare = [exp1] if (exp1 / "results.json").exists() else []
+        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=False, compare=compare)
         try:
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.goto(d.url + f"/?token={REAL_TOKEN}")
             time.sleep(seconds)
+            if compare and grid == "13x3s":
+                page.wait_for_selector("#compare-exp option[value='0/spherical-13x3']", state="attached", timeout=10000)
+                page.select_option("#compare-exp", "0/spherical-13x3")
+                time.sleep(4.5)  # until the toast has gone
             # Hover a cell so the picture shows the tooltip too.
             x, y = page.evaluate("window.curiosom.project('mass', 0, 0.35, 0.55)")
             page.mouse.move(x, y)
@@ -589,12 +597,12 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
             d.stop()
         d = RealDaemon(Path(tmp) / "view", grid=grid, viser=True)
         try:
-            v = b.new_page(viewport={"width": 1280, "height": 800})
+            v = b.new_page(viewport={"width": 960, "height": 600})
             v.goto(d.runtime.viser_url)
-            v.wait_for_selector("canvas", timeout=20000)
-            time.sleep(4)
+            v.wait_for_selector("canvas", timeout=60000)
             v.add_style_tag(content=hide)
-            v.screenshot(path=str(out / "viser.png"))
+            time.sleep(max(8.0, seconds / 2))  # learning goes on: V_S and mass on the tiles
+            v.screenshot(path=str(out / "viser.png"), timeout=180000)
         finally:
             d.stop()
         b.close()

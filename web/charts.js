@@ -86,12 +86,16 @@ export class LineChart {
       tables.push([ov.rows.map((m) => m.iteration), ...this.series.map((s) => ov.rows.map((m) => pos(m[s.key])))]);
       for (const s of this.series) names.push({ ...s, overlay: ov.name });
     }
+    // The experiment is drawn up to a little past the live run's iteration, so that the two
+    // share the axis (a 2,000-iteration experiment would squash a young run into its corner).
     const cmp = S.compare;
     const keys = this.series.filter((s) => cmp && cmp.rows.length && isNum(cmp.rows[0][s.key]));
     if (keys.length) {
-      const t = [cmp.rows.map((m) => m.iteration)];
+      const upto = x.length ? x[x.length - 1] * 1.1 + 5 : Infinity;
+      const crow = cmp.rows.filter((m) => m.iteration <= upto);
+      const t = [crow.map((m) => m.iteration)];
       for (const s of keys) {
-        for (const part of ["", "_lo", "_hi"]) t.push(cmp.rows.map((m) => pos(m[s.key + part])));
+        for (const part of ["", "_lo", "_hi"]) t.push(crow.map((m) => pos(m[s.key + part])));
         names.push({ ...s, compare: cmp.label, part: "mean" }, { ...s, compare: cmp.label, part: "lo" },
           { ...s, compare: cmp.label, part: "hi" });
       }
@@ -114,7 +118,7 @@ export class LineChart {
       if (n.overlay) return { label: `${n.label} · run ${n.overlay}`, stroke: "#c9ced8", width: 1.2, dash: [5, 4], spanGaps: true, points: { show: false } };
       if (n.compare) {
         const fmtv = (u, v) => (v == null ? "—" : this.opts.percent ? `${(100 * v).toFixed(1)}%` : fmt(v, 3));
-        if (n.part === "mean") return { label: `${n.label} · ${n.compare}, mean`, stroke: "#78dcc8", width: 1.6, dash: [2, 3], spanGaps: true, points: { show: false }, value: fmtv };
+        if (n.part === "mean") return { label: `${n.label} · ${n.compare}, mean (band: smallest to largest seed)`, stroke: "#78dcc8", width: 1.6, dash: [2, 3], spanGaps: true, points: { show: false }, value: fmtv };
         return { label: `${n.compare}, ${n.part === "lo" ? "smallest" : "largest"} seed`, stroke: "rgba(120, 220, 200, 0.35)", width: 0.8, spanGaps: true, points: { show: false }, value: fmtv };
       }
       if (n.raw) return { label: `${n.label}, raw (band)`, stroke: n.color + "66", width: 1, points: { show: false } };
@@ -159,6 +163,9 @@ export class LineChart {
       },
     };
     this.u = new uPlot(opts, [[]], this.host);
+    // The band's two edges stay out of the legend (the mean's entry names the band).
+    const rows = this.u.root.querySelectorAll(".u-legend .u-series");
+    names.forEach((n, i) => { if (n.compare && n.part !== "mean" && rows[i + 1]) rows[i + 1].style.display = "none"; });
     this.u.root.querySelector(".u-over").addEventListener("dblclick", () => { this.zoom = null; redrawCharts(); });
   }
 

@@ -126,7 +126,7 @@ export function robotCard(robot, status) {
     if (th.action && th.action !== "ok") t += `${th.reason ? ": " + th.reason : ""}${isNum(th.resume_in_s) ? ` · moves again in ${duration(th.resume_in_s)}` : ""}`;
     rows.push(["thermal", t, th.action && th.action !== "ok" ? "warn" : ""]);
     if (!th.action || th.action === "ok") rows.push(["next rest", nextRest(th), isNum(th.next_rest_in_s) && th.next_rest_in_s < 60 ? "warn" : ""]);
-  } else if (h.kind === "sim") rows.push(["next rest", "no rest due (simulated servos do not heat)", ""]);
+  } else if (h.kind === "sim") rows.push(["next rest", "no rest due (sim)", ""]);
   const fault = (status && status.fault) || h.fault || h.error;
   rows.push(["faults", fault ? String(fault) : "none", fault ? "bad" : ""]);
   return rows;
