@@ -42,7 +42,11 @@ def test_viser_page_renders_and_its_buttons_call_back(browser, view):
         page.get_by_role("button", name="Pause").wait_for(timeout=20000)
         # our status markdown arrived (the visible one: the collapsed Replay folder has the word too)
         page.locator("text=iteration >> visible=true").first.wait_for(timeout=20000)
-        time.sleep(1.0)  # let WebGL (software) draw a few frames
+        # viser fades its canvas in (its opacity from 0.05 to 1, frame by frame): at software
+        # WebGL's few frames a second on a loaded machine that takes up to ~30 s, and a
+        # picture taken before shows a dim scene with too few robot and tile pixels.
+        page.wait_for_function("getComputedStyle(document.querySelector('canvas')).opacity === '1'", timeout=60000)
+        time.sleep(0.5)
         px = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).reshape(-1, 3).astype(int)
         # The fixture's chest is the only red thing (0.8, 0.2, 0.2): its pixels mean the robot
         # was drawn, not just viser's page and floor.

@@ -601,7 +601,9 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
             v.goto(d.runtime.viser_url)
             v.wait_for_selector("canvas", timeout=60000)
             v.add_style_tag(content=hide)
-            time.sleep(max(8.0, seconds / 2))  # learning goes on: V_S and mass on the tiles
+            # viser fades its canvas in; wait until it is fully drawn (slow in software WebGL)
+            v.wait_for_function("getComputedStyle(document.querySelector('canvas')).opacity === '1'", timeout=120000)
+            time.sleep(max(4.0, seconds / 4))  # learning goes on: V_S and mass on the tiles
             v.screenshot(path=str(out / "viser.png"), timeout=180000)
         finally:
             d.stop()
