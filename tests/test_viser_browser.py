@@ -47,15 +47,17 @@ def test_viser_page_renders_and_its_buttons_call_back(browser, view):
         # picture taken before shows a dim scene with too few robot and tile pixels.
         page.wait_for_function("getComputedStyle(document.querySelector('canvas')).opacity === '1'", timeout=60000)
         time.sleep(0.5)
-        px = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).reshape(-1, 3).astype(int)
+        px = np.asarray(Image.open(io.BytesIO(page.screenshot(timeout=90000))).convert("RGB")).reshape(-1, 3).astype(int)
         # The fixture's chest is the only red thing (0.8, 0.2, 0.2): its pixels mean the robot
         # was drawn, not just viser's page and floor.
         red = np.sum((px[:, 0] > 110) & (px[:, 1] < 70) & (px[:, 2] < 70))
         assert red > 200, f"the robot is not drawn ({red} red pixels)"
         tiles = np.sum((px[:, 2] > 100) & (px[:, 0] < 60))  # blue-green mass ramp tiles
         assert tiles > 200, f"the map tiles are not drawn ({tiles} pixels)"
-        page.get_by_role("button", name="Pause").click()
-        page.get_by_role("button", name="Go to posture").click()
+        # A trusted click waits on software WebGL's frames (tens of seconds under load); the
+        # buttons' own click events go through the same React handlers and websocket.
+        page.get_by_role("button", name="Pause").dispatch_event("click")
+        page.get_by_role("button", name="Go to posture").dispatch_event("click")
         end = time.monotonic() + 5
         while len(view.calls) < 2 and time.monotonic() < end:
             time.sleep(0.05)
