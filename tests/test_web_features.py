@@ -48,6 +48,8 @@ def test_strip_charts_downloads_event_log_and_card(browser, tmp_path):
             pg.wait_for_function("document.body.dataset.mode === 'stopped'", timeout=5000)
             pg.click("#btn-resume")
             pg.wait_for_selector("#event-log li[data-kind='stop']", timeout=10000)
+            # The log may be refreshed between the stop and the resume: wait for the resume too.
+            pg.wait_for_selector("#event-log li[data-kind='resume']", timeout=10000)
             assert pg.locator("#event-log li[data-kind='resume']").count() == 1
             assert pg.evaluate("window.curiosom.state.marks.some(m => m.kind === 'stop')")
             # Zoom with the wheel keeps the view while iterations arrive; double-click resets.

@@ -12,7 +12,7 @@
  * log, run history, export, help) and this file (message handling, drawing loop, start-up).
  */
 import { LineChart, drawHistogram, pfailHistogram } from "./charts.js";
-import { api, catchUp, connect, readToken, updateConnText } from "./connection.js";
+import { api, catchUp, connect, historyHead, readToken, resetCatchUp, updateConnText } from "./connection.js";
 import { wire } from "./controls.js";
 import { wirePanels } from "./panels.js";
 import { MapView, liveLayer, prepareGeometry, tiltPoint } from "./maps.js";
@@ -130,10 +130,15 @@ export function handleMessage(msg) {
       setGeometry(msg.geometry);
       applyStatus(msg.status);
       setMaps(msg.maps, msg.status ? msg.status.iteration : null);
+      resetCatchUp();
       catchUp();
       break;
     case "iteration":
-      if (S.liveFrom === null) S.liveFrom = msg.iteration;
+      if (S.liveFrom === null) {
+        S.liveFrom = msg.iteration;
+        // The hello's catch-up may have found the log behind the socket: fill the gap.
+        if (Math.max(historyHead(), 0) < S.liveFrom - 1) catchUp();
+      }
       S.status.iteration = msg.iteration;
       S.status.state = msg.state;
       S.status.goal = msg.goal;

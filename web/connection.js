@@ -208,25 +208,46 @@ let catchingUp = false;
 // It stops where the socket's own rows begin (S.liveFrom, the first iteration message since
 // the hello): walking on through rows the page already has would chase the live head.
 let catchUpAgain = false;
+// The daemon's log can lag behind its socket (it commits rows in batches, and a loaded
+// machine delays that): a page that got nothing, or an error, looks again a few times.
+const CATCHUP_RETRIES = 10, CATCHUP_RETRY_MS = 1000;
+let catchUpTries = 0;
+export function resetCatchUp() { catchUpTries = 0; }
+// The newest row the page holds from before the socket's own rows began.
+export function historyHead() {
+  const lim = isNum(S.liveFrom) ? S.liveFrom : Infinity;
+  for (let i = S.metrics.length - 1; i >= 0; i--) if (S.metrics[i].iteration < lim) return S.metrics[i].iteration;
+  return -1;
+}
 export async function catchUp() {
   if (catchingUp) { catchUpAgain = true; return; } // a reconnect meanwhile: once more after
   catchingUp = true;
   catchUpAgain = false;
+  let retry = false;
   try {
-    let since = lastMetricIteration();
+    let since = historyHead();
     for (let page = 0; page < 100; page++) {
-      if (isNum(S.liveFrom) && since >= S.liveFrom - 1) break;
+      if (isNum(S.liveFrom) && Math.max(since, 0) >= S.liveFrom - 1) break; // iterations count from 1
       const res = await api("GET", `api/metrics?since=${since}&limit=${METRICS_PAGE}`);
       const rows = res && Array.isArray(res.metrics) ? res.metrics.filter((m) => m && isNum(m.iteration)) : [];
-      if (!rows.length) break;
+      if (!rows.length) {
+        // Nothing yet, though the socket has gone past: the log has not caught up.
+        retry = isNum(S.liveFrom) && Math.max(since, 0) < S.liveFrom - 1;
+        break;
+      }
       addMetrics(rows);
       redrawCharts();
       since = rows.reduce((a, m) => Math.max(a, m.iteration), since);
     }
   } catch (e) {
-    toast(`Could not load the metrics history: ${e.message}`, "error");
+    retry = true;
+    if (catchUpTries >= CATCHUP_RETRIES) toast(`Could not load the metrics history: ${e.message}`, "error");
   } finally {
     catchingUp = false;
     if (catchUpAgain) catchUp();
+    else if (retry && catchUpTries < CATCHUP_RETRIES) {
+      catchUpTries++;
+      setTimeout(catchUp, CATCHUP_RETRY_MS);
+    }
   }
 }
