@@ -475,6 +475,12 @@ def _fork_child(task: dict[str, Any], parent_brain: bytes | None, path: str) -> 
     os.replace(path + ".tmp", path)
 
 
+def _failed_payload(cell: Cell, error: str) -> dict[str, Any]:
+    """What a backend stores for a cell whose worker never returned (it is reported, not rerun)."""
+    return {"result": {"setting": cell.setting.name, "seed": cell.seed, "status": "failed",
+                       "error": error, "times": {}}, "files": {}}
+
+
 class LocalBackend:
     """Each cell a forked child process; at most ``jobs`` at once."""
 
@@ -511,9 +517,7 @@ class LocalBackend:
                     payload = pickle.load(f)
                 os.unlink(path)
             except OSError:
-                payload = {"result": {"setting": cell.setting.name, "seed": cell.seed, "status": "failed",
-                                      "error": f"the cell's process died (exit code {proc.exitcode})",
-                                      "times": {}}, "files": {}}
+                payload = _failed_payload(cell, f"the cell's process died (exit code {proc.exitcode})")
             done.append((cell, payload))
         return done
 
@@ -574,9 +578,7 @@ class RayBackend:
             try:
                 payload = self.ray.get(ref)
             except Exception as exc:  # noqa: BLE001 - a lost worker fails the cell only
-                payload = {"result": {"setting": cell.setting.name, "seed": cell.seed, "status": "failed",
-                                      "error": f"Ray task failed: {' '.join(str(exc).split())[:300]}",
-                                      "times": {}}, "files": {}}
+                payload = _failed_payload(cell, f"Ray task failed: {' '.join(str(exc).split())[:300]}")
             done.append((cell, payload))
         return done
 
