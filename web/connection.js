@@ -114,14 +114,10 @@ export function connect() {
       attempt = 0;
       if (sock.tok) confirmToken(sock.tok);
       const wasLost = S.everLive && S.lostAt !== null;
-      // A restart: the daemon's process id changed (a daemon too old to send one: some
-      // reconnect attempt found nobody there, or the outage was long).
-      const newBoot = typeof msg.boot === "string" && S.boot !== null && msg.boot !== S.boot;
-      const restarted = wasLost && (newBoot || (typeof msg.boot !== "string"
-        && (S.failedReconnects > 0 || performance.now() - S.lostAt >= RESTART_MS)));
-      if (typeof msg.boot === "string") S.boot = msg.boot;
-      sock.helloed = true;
-      S.failedReconnects = 0;
+      // A restart: the daemon's process id changed (the page is served by the daemon it
+      // talks to, so every hello carries one).
+      const restarted = wasLost && S.boot !== null && msg.boot !== S.boot;
+      S.boot = msg.boot;
       S.everLive = true;
       S.lostAt = null;
       S.connected = true;
@@ -133,7 +129,6 @@ export function connect() {
   };
   sock.onclose = (ev) => {
     if (ws !== sock) return; // replaced on purpose
-    if (!sock.helloed && S.everLive) S.failedReconnects = (S.failedReconnects || 0) + 1;
     S.connected = false;
     ws = null;
     if (S.lostAt === null) S.lostAt = performance.now();
@@ -186,9 +181,8 @@ export function updateConnText() {
 }
 // The socket is back after a loss (a daemon restart, a network blip): catch up on what the
 // page missed besides the metrics (hello's catchUp does those).
-// A socket dropped for falling behind comes back at the first try; a restarted daemon is
-// away for a while (and its 3D view is a new server): only then is the frame rebuilt.
-const RESTART_MS = 1500;
+// Only a restarted daemon (a new boot id: its 3D view is a new server) gets a new frame; a
+// socket dropped for falling behind, or a network blip, keeps it.
 export function onDaemonBack(restarted) {
   if (restarted) reloadViser();
   else loadConfigIfMoved();
