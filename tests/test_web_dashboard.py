@@ -117,9 +117,11 @@ def test_heatmaps_follow_the_iterations(page, daemon):
 def test_clicking_a_cell_starts_a_goto(page, daemon):
     open_live(page, daemon)
     centre = next(s["index"] for s in CART["states"] if s["k"][:2] == [3, 3])
-    # Unlikely but possible targets: the go-tos keep running while the test looks at them.
+    # Targets the preview calls unlikely but possible (so no confirmation dialog), and go-tos
+    # that never arrive, so they keep running however slowly the browser clicks.
     daemon.p_reach = {centre: 0.01, daemon._posture_state("sitting"): 0.01}
-    daemon.goto_max_steps = 1000
+    daemon.goto_step_success = 0.0
+    daemon.goto_max_steps = 100000
     x, y = page.evaluate("window.curiosom.project('mass', 0, 0.0, 0.0)")
     page.mouse.move(x, y)
     assert f"state {centre}" in page.locator("#tooltip").inner_text()

@@ -245,6 +245,9 @@ class FakeDaemon:
         self.accept_ws = True
         self.p_reach: dict[int, float] = {}  # per go-to target; 0.5 where not given
         self.goto_max_steps = 30
+        # If set, a go-to's step succeeds with this probability whatever p_reach says: a test
+        # can show a p(reach) that needs no confirmation yet keep the go-to running.
+        self.goto_step_success: float | None = None
         self.viser_loads = 0  # GET /viser-stub: how often the page (re)loaded its 3D view
         self.events: list[dict[str, Any]] = []  # the event log, oldest first
         self.started = time.time()
@@ -272,7 +275,10 @@ class FakeDaemon:
         with self._lock:
             self.iteration += 1
             prev = self.state
-            p_success = self.p_reach.get(self.goal, 0.5) if self.goto and not self.goto.get("done") else 0.6
+            if self.goto and not self.goto.get("done"):
+                p_success = self.p_reach.get(self.goal, 0.5) if self.goto_step_success is None else self.goto_step_success
+            else:
+                p_success = 0.6
             success = bool(self.rng.random() < p_success)
             # a failed attempt ends anywhere but at its goal
             self.state = self.goal if success else int((self.goal + self.rng.integers(1, self.n)) % self.n)
