@@ -484,6 +484,9 @@ class ViserView:
         control_header: ``(name, value)``: a button press or tile click calls back only when
             the browser's websocket handshake carried this header with this value (the daemon's
             authenticating proxy adds it). None: every client may press (standalone use).
+        collapsed: start with viser's control panel minimised to its title bar, so the robot
+            and the tiles are not hidden under it (the dashboard's small frame, phones); its
+            expand control opens it. viser replays the state to every client that connects.
 
     Callbacks run on viser's threads; the daemon bridges them to its loop itself.
     """
@@ -495,7 +498,8 @@ class ViserView:
                  on_goto: Callable[[dict[str, Any]], Any] | None = None,
                  rate_hz: float = 20.0, postures: tuple[str, ...] | list[str] = POSTURE_NAMES,
                  qpos_source: Callable[[], np.ndarray] | None = None,
-                 control_header: tuple[str, str] | None = None) -> None:
+                 control_header: tuple[str, str] | None = None,
+                 collapsed: bool = True) -> None:
         self._robot = _Robot(_load_model(model))
         self._control_header = control_header
         self.refused = 0  # presses refused because the client was not authenticated
@@ -522,7 +526,10 @@ class ViserView:
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self._build_scene()
+        self._collapsed = bool(collapsed)
         self._build_gui(list(postures))
+        if collapsed:
+            self.server.gui.main_panel.minimize()
         self._tiles: list[Tile] = []
         self._tile_handles: list[Any] = []
         self._map_handles: list[Any] = []
@@ -784,8 +791,9 @@ class ViserView:
         # Frame robot and maps together for browsers that connect from now on.
         far = MAP_CENTER[1] + (half - MAP_HALF) + self._layer_step * (n_layers - 1) + half
         mid = far / 2
-        # Aim right of the middle: viser's control panel floats over the right of the view.
-        self.server.initial_camera.look_at = (0.0, mid + 0.2 * far, 0.1)
+        # With the control panel open (it floats over the right of the view), aim right of the
+        # middle so the scene is not under it; collapsed, the panel is only a title bar.
+        self.server.initial_camera.look_at = (0.0, mid + (0.05 if self._collapsed else 0.2) * far, 0.1)
         # Far enough back that the robot and the maps both fit a narrow view (the dashboard's).
         self.server.initial_camera.position = (0.55 + 0.6 * far, mid - 0.35 - 0.4 * far, 0.3 + 0.35 * far)
         for s in states:
@@ -868,8 +876,6 @@ class ViserView:
         # Dark to sit well inside the dashboard; no share button (it needs the internet).
         gui.configure_theme(control_layout="floating", control_width="small", dark_mode=True, show_logo=False,
                             show_share_button=False, brand_color=(0x5F, 0xB3, 0xF9))
-        # Not minimised (gui.main_panel.minimize()): in the dashboard's frame, under software
-        # WebGL, expanding it again stalled the frame for close to a minute (docs/dashboard.md).
         self._status_md = gui.add_markdown("**mode** —  \n**iteration** —")
         with gui.add_folder("Control"):
             self._btn_pause = gui.add_button("Pause", color="yellow")

@@ -20,8 +20,10 @@ pytestmark = BROWSER_MARKS
 def view():
     calls: list = []
     geo = cartesian_geometry(5, 5)
+    # Open: this module presses the panel's buttons. Expanding a collapsed panel re-renders the
+    # whole view, which takes software WebGL 15-60 s here; the collapsed default is tested alone.
     v = ViserView("127.0.0.1", free_port(), FIXTURE_MJCF, geo, on_pause=lambda: calls.append("pause"),
-                  on_resume=lambda: calls.append("resume"), on_goto=calls.append)
+                  on_resume=lambda: calls.append("resume"), on_goto=calls.append, collapsed=False)
     v.calls = calls
     n = len(geo["states"])
     v.update_pose([0.4, -0.2], tilt=[0.0, 0.0])
@@ -29,6 +31,23 @@ def view():
     v.update_status({"mode": "learning", "iteration": 42, "state": 3, "goal": 8})
     yield v
     v.close()
+
+
+def test_viser_panel_starts_collapsed_so_the_view_is_not_hidden(browser):
+    v = ViserView("127.0.0.1", free_port(), FIXTURE_MJCF, cartesian_geometry(3, 3))
+    page = browser.new_page(viewport={"width": 1000, "height": 700})
+    errors = collect_errors(page)
+    try:
+        page.goto(v.url)
+        page.wait_for_selector("canvas", timeout=20000)
+        # the title bar's expand control is there, the panel's contents are not rendered
+        page.locator('[aria-label="Expand panel"]').first.wait_for(timeout=20000)
+        assert page.get_by_role("button", name="Pause").count() == 0
+        assert page.locator('[aria-label="Minimize panel"]').count() == 0
+        assert errors == []
+    finally:
+        page.close()
+        v.close()
 
 
 def test_viser_page_renders_and_its_buttons_call_back(browser, view):

@@ -58,6 +58,9 @@ def test_dashboard_shows_the_real_3d_view_and_its_pause_button_works(browser, re
     # trusted mouse click waits on the frame's rendering: 27 s once on a quiet machine, past
     # any sane timeout on a loaded CI. The button's own click event, dispatched in the frame,
     # goes through the same React handler, websocket and /view/ proxy to the runtime.
+    # The panel starts collapsed (tests/test_viser_browser.py); opened before the page loads,
+    # it is drawn open at once instead of re-rendering the whole view on a click.
+    real.view.view.server.gui.main_panel.expand()
     page = browser.new_page(viewport={"width": 1000, "height": 700})
     errors = collect_errors(page)
     try:

@@ -285,3 +285,33 @@ def test_a_new_run_starts_the_charts_over(page, daemon):
         "() => { const d = document.querySelector('#chart-kl').dataset; return [+d.first, +d.last, +d.points]; }")
     # Had the old run's rows stayed, the charts would still reach its last iteration.
     assert first == 1 and points == last - first + 1 and last < old_last
+
+
+def test_the_3d_frame_keeps_viser_in_its_desktop_layout(page, daemon):
+    # viser turns a page under 576 px into its phone layout, whose control panel opens over the
+    # view whatever the daemon asked; the dashboard's 400-600 px box gets a 600 px frame, scaled.
+    daemon.viser_url = daemon.url + "/viser-stub"
+    page.set_viewport_size({"width": 1280, "height": 800})
+    open_live(page, daemon)
+    page.wait_for_selector("#viser-frame", state="attached", timeout=5000)
+
+    def measure():
+        return page.evaluate("""() => {
+            const f = document.querySelector('#viser-frame'), h = document.querySelector('#view3d');
+            const fr = f.getBoundingClientRect(), hr = h.getBoundingClientRect();
+            return {inner: f.contentWindow.innerWidth, fw: fr.width, fh: fr.height, hw: hr.width, hh: hr.height,
+                    scale: f.dataset.scale || null};
+        }""")
+
+    page.wait_for_function("document.querySelector('#viser-frame').contentWindow.innerWidth > 0", timeout=5000)
+    m = measure()
+    assert 400 <= m["hw"] < 600, m  # the desktop layout's box, which this is about
+    assert m["inner"] == 600 and m["scale"] is not None, m
+    # drawn to fill the box exactly, neither cut off nor growing it
+    assert abs(m["fw"] - m["hw"]) < 1.5 and abs(m["fh"] - m["hh"]) < 1.5, m
+    # A phone's box is left alone (scaled to fit, the text would be too small to read).
+    page.set_viewport_size({"width": 390, "height": 844})
+    page.wait_for_function("!document.querySelector('#viser-frame').dataset.scale", timeout=5000)
+    m = measure()
+    assert m["hw"] < 400 and abs(m["inner"] - m["hw"]) < 1.5, m
+    assert page.errors == []

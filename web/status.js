@@ -286,9 +286,38 @@ export function setViser(raw) {
   const frame = el("iframe", { id: "viser-frame", src: u.toString(), title: "3D view of the robot and the maps" });
   $("#viser-none").hidden = true;
   host.appendChild(frame);
+  fitViser();
+  if (!S.viserResize && typeof ResizeObserver === "function") {
+    S.viserResize = new ResizeObserver(() => fitViser());
+    S.viserResize.observe(host);
+  }
   link.href = src;
   link.hidden = false;
   S.viserLoadedAt = performance.now();
+}
+// viser lays a narrow page (under 576 px) out as a phone: its control panel becomes a
+// bottom sheet that opens over the view and ignores the daemon's "start minimised". A
+// dashboard box of 400-600 px (the desktop layout's) therefore gets a 600-px-wide frame,
+// scaled down to fit, so viser keeps its desktop layout with the panel folded. Below 400 px
+// (a phone) the scaled text would be too small to read, and the frame is left as it is.
+export const VIEW_MIN_WIDTH = 600;
+export function fitViser() {
+  const frame = $("#viser-frame");
+  if (!frame) return;
+  const host = $("#view3d");
+  const w = host.clientWidth, h = host.clientHeight;
+  const k = w >= 400 && w < VIEW_MIN_WIDTH ? w / VIEW_MIN_WIDTH : 1;
+  if (k === 1) {
+    frame.classList.remove("scaled");
+    frame.style.width = frame.style.height = frame.style.transform = "";
+    delete frame.dataset.scale;
+    return;
+  }
+  frame.classList.add("scaled");
+  frame.style.width = `${VIEW_MIN_WIDTH}px`;
+  frame.style.height = `${h / k}px`;
+  frame.style.transform = `scale(${k})`;
+  frame.dataset.scale = k.toFixed(3);
 }
 export function reloadViser() {
   loadConfig();
