@@ -5,10 +5,12 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from hardware.postures import NAMED_TILTS
+from hardware.postures import NAMED_UP
 from server.runtime import CommandError, Runtime
 
-Posture = Literal[tuple(NAMED_TILTS)]  # type: ignore[valid-type]
+# NAMED_UP adds "head", a posture only a full-sphere (3-axis) state space can aim at; the
+# runtime refuses it on a 2-axis body with its own message.
+Posture = Literal[tuple(NAMED_UP)]  # type: ignore[valid-type]
 Command = Literal["pause", "resume", "stop", "checkpoint", "goto"]
 
 

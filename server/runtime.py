@@ -36,7 +36,7 @@ import numpy as np
 from core.iteration import act, observe
 from hardware.errors import CommunicationError, CuriosomError, SimulationDivergedError
 from hardware.interlock import MotionPermit
-from hardware.postures import NAMED_TILTS, named_reading
+from hardware.postures import NAMED_TILTS, NAMED_UP, named_reading
 from hardware.robot import Robot
 from hardware.thermal import RestRequired
 from server import sdnotify
@@ -449,10 +449,14 @@ class Runtime:
             except ValueError as exc:
                 raise InvalidTargetError(str(exc)) from exc
         if posture is not None:
-            if posture not in NAMED_TILTS:
-                raise InvalidTargetError(f"unknown posture {posture!r}; known: {sorted(NAMED_TILTS)}")
+            sphere = bool(getattr(space, "full_sphere", False))
+            if posture not in NAMED_UP:
+                raise InvalidTargetError(f"unknown posture {posture!r}; known: {sorted(NAMED_UP if sphere else NAMED_TILTS)}")
+            if not sphere and posture not in NAMED_TILTS:
+                raise InvalidTargetError(f"posture {posture!r} needs the full-sphere state space of a 3-axis "
+                                         f"body (--tilt-axes 3): a 2-axis sensor cannot tell it from sitting")
             # A full-sphere grid (3-axis body, L7) reads the posture's up vector, head up or down.
-            tilt = np.asarray(named_reading(posture, 3 if getattr(space, "full_sphere", False) else 2), dtype=float)
+            tilt = np.asarray(named_reading(posture, 3 if sphere else 2), dtype=float)
             # A g3 layer keeps the current stretch: the posture names only the tilt.
             g3 = (self._g3 if self._g3 is not None else 0.0) if space.dim_g == 3 else None
             g = space.global_from_sensors(tilt, g3)

@@ -172,5 +172,23 @@ def test_daemon_runs_a_three_axis_body(tmp_path: Path, capsys):
         # the named posture's up vector: sitting is the ring at the head-up pole
         r = client.post("/api/goto", headers=auth, json={"posture": "sitting"})
         assert r.status_code == 200 and r.json()["goto"]["target"] == target_state(runtime.agent, "sitting")
+        # ... and "head" (standing on it) is a target of its own here
+        pv = client.get("/api/goto/preview", params={"posture": "head"})
+        assert pv.status_code == 200 and pv.json()["target"] == target_state(runtime.agent, "head")
+        assert pv.json()["target"] != target_state(runtime.agent, "sitting")
         assert client.post("/api/checkpoint", headers=auth).status_code == 200
     assert read_checkpoint(tmp_path / "ok" / "brain.npz")[0]["robot"]["tilt_axes"] == 3
+
+
+def test_a_two_axis_daemon_refuses_the_head_posture_with_a_reason(tmp_path: Path):
+    auth = {"Authorization": "Bearer " + "t" * 32}
+    with daemon(tmp_path / "d", paused=True) as (client, runtime):
+        before = client.get("/api/status").json()
+        for r in (client.post("/api/goto", headers=auth, json={"posture": "head"}),
+                  client.get("/api/goto/preview", params={"posture": "head"})):
+            assert 400 <= r.status_code < 500
+            assert "3-axis" in r.text and "sitting" in r.text, r.text
+        after = client.get("/api/status").json()
+        assert after["mode"] == before["mode"] == "paused" and after["goto"] is None
+        # an unknown name is still refused by the schema
+        assert client.post("/api/goto", headers=auth, json={"posture": "upside-down"}).status_code == 422
