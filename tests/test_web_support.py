@@ -575,9 +575,9 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
     the real daemon after ``seconds`` of fast learning:
     ``.venv/bin/python -m tests.test_web_support [seconds] [grid]``.
 
-    The dashboard pictures are taken without the embedded 3D view: headless Chromium renders
-    viser's WebGL in software in the same process, and on a busy machine that stalls the page's
-    screenshot. The 3D view gets its own picture (a smaller viewport: software WebGL is slow).
+    The desktop picture includes the embedded 3D view; headless Chromium renders viser's WebGL
+    in software, so the picture waits for the frame's canvas to fade in and allows a long
+    screenshot. The 3D view also gets its own picture (a smaller viewport).
     The desktop picture compares the run with Experiment 1's spherical 13x3 setting
     (docs/experiments/exp1, ``--compare``)."""
     import tempfile  # noqa: PLC0415
@@ -590,11 +590,18 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
         b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         exp1 = ROOT / "docs" / "experiments" / "exp1"
         compare = [exp1] if (exp1 / "results.json").exists() else []
-        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=False, compare=compare)
+        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=True, compare=compare)
         try:
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.goto(d.url + f"/?token={REAL_TOKEN}")
+            frame = page.frame_locator("#viser-frame")
+            frame.locator("canvas").first.wait_for(timeout=60000)
             time.sleep(seconds)
+            frame.locator("body").evaluate(
+                "(b, css) => { const s = document.createElement('style'); s.textContent = css; b.appendChild(s); }", hide)
+            page.wait_for_function(
+                "() => { const c = document.querySelector('#viser-frame').contentDocument.querySelector('canvas');"
+                " return c && getComputedStyle(c).opacity === '1'; }", timeout=180000)
             if compare and grid == "13x3s":
                 page.wait_for_selector("#compare-exp option[value='0/spherical-13x3']", state="attached", timeout=10000)
                 page.select_option("#compare-exp", "0/spherical-13x3")
@@ -603,7 +610,7 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
             x, y = page.evaluate("window.curiosom.project('mass', 0, 0.35, 0.55)")
             page.mouse.move(x, y)
             time.sleep(0.5)
-            page.screenshot(path=str(out / "dashboard.png"), full_page=True)
+            page.screenshot(path=str(out / "dashboard.png"), full_page=True, timeout=180000)
             phone = b.new_page(viewport={"width": 390, "height": 844}, is_mobile=True, has_touch=True)
             phone.goto(d.url + f"/?token={REAL_TOKEN}")
             time.sleep(4)
