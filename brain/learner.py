@@ -19,9 +19,18 @@ THESIS: dict[str, Any] = {
     "ts_init": "once", "fail_value": "none",
 }
 EXTENSION_CHOOSERS = ("mass", "conn")
-EXTENDED: dict[str, Any] = {**THESIS, "fail_value": "stay"}  # chosen on seeds 0-3, docs/experiments/learner-ablation
-PRESETS: dict[str, dict[str, Any]] = {"thesis": THESIS, "extended": EXTENDED}
-EXTENDED_CHOOSER: str | None = None  # None: the chooser is not part of the preset
+# Chosen on seeds 0-9 (docs/experiments/learner-ablation, learner-combo) by a rule fixed
+# before the combinations were read: the best mean go-to, a combination only if it beats the
+# best single option by 0.02. L5 (the mass-change chooser) alone; L5 + L6b tied it (0.570
+# both), the other combinations were lower. Judged on seeds 100-109: learner-confirm.
+EXTENDED: dict[str, Any] = dict(THESIS)
+EXTENDED_CHOOSER: str | None = "mass"  # None would leave the chooser out of the preset
+# A preset is AgentConfig fields. thesis names no chooser: Experiment 2's AC, AC_w=0 and RA
+# are all the thesis's learner. extended names its own (--chooser still overrides it).
+PRESETS: dict[str, dict[str, Any]] = {
+    "thesis": THESIS,
+    "extended": {**EXTENDED, **({"chooser": EXTENDED_CHOOSER} if EXTENDED_CHOOSER else {})},
+}
 
 
 def options_of(cfg: AgentConfig) -> dict[str, Any]:

@@ -9,7 +9,7 @@ import argparse
 import math
 from typing import Any
 
-from brain.learner import PRESETS, THESIS, reconcile
+from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
 
@@ -60,10 +60,15 @@ def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def learner_options(args: argparse.Namespace, default: bool = True) -> dict[str, Any]:
-    """AgentConfig fields: the preset (given, or the default one), then the explicit flags."""
+    """AgentConfig fields: the preset (given, or the default one), then the explicit flags.
+
+    A preset may name its chooser (``extended`` does); ``--chooser`` wins over it."""
     name = args.learner or (DEFAULT_LEARNER if default else None)
     base = dict(PRESETS[name]) if name is not None and (args.learner or name != "thesis") else {}
-    return {**base, **explicit_options(args)}
+    out = {**base, **explicit_options(args)}
+    if getattr(args, "chooser", None) is not None:
+        out["chooser"] = args.chooser
+    return out
 
 
 def asked(args: argparse.Namespace) -> bool:
@@ -79,7 +84,10 @@ def continue_config(cfg_d: dict[str, Any], args: argparse.Namespace) -> dict[str
 
     try:
         ckpt = AgentConfig.from_dict(cfg_d)
-        want = AgentConfig.from_dict({**cfg_d, **{k: v for k, v in THESIS.items()}, **learner_options(args)})
+        base = {**cfg_d, **THESIS}
+        if args.learner is not None and base.get("chooser") in EXTENSION_CHOOSERS:
+            base["chooser"] = "ac"  # a named preset brings its own chooser, or the thesis's AC
+        want = AgentConfig.from_dict({**base, **learner_options(args)})
         return reconcile(ckpt, want).to_dict()
     except ValueError as exc:
         raise CliError(str(exc)) from exc

@@ -121,3 +121,22 @@ def test_daemon_learns_with_every_option_and_resumes_its_checkpoint(tmp_path: Pa
     with pytest.raises(Exception, match="learner"):
         with daemon(tmp_path, paused=True):  # the thesis learner may not continue it
             pass
+
+
+def test_the_extended_preset_brings_its_chooser_and_chooser_overrides_it(tmp_path: Path, capsys):
+    assert PRESETS["extended"].get("chooser") == "mass"  # L5, chosen with the ablation
+    assert _train(capsys, tmp_path / "e", "--learner", "extended").returncode == 0
+    cfg = _agent_cfg(tmp_path / "e")
+    assert cfg["chooser"] == "mass" and cfg["learner"] == "extended"
+    # --chooser wins over the preset: then it is no longer the extended learner (with L5 alone
+    # in the preset, extended with AC is the thesis learner)
+    assert _train(capsys, tmp_path / "c", "--learner", "extended", "--chooser", "ac").returncode == 0
+    cfg = _agent_cfg(tmp_path / "c")
+    assert cfg["chooser"] == "ac" and cfg["learner"] != "extended"
+    # the thesis's own choosers stay the thesis learner (Experiment 2's RA)
+    assert _train(capsys, tmp_path / "r", "--learner", "thesis", "--chooser", "ra").returncode == 0
+    assert _agent_cfg(tmp_path / "r")["learner"] == "thesis"
+    # the daemon's settings get the same chooser from the preset
+    ns = argparse.Namespace(learner="extended", chooser=None, **{k: None for k in (
+        "edge_postures", "edge_threshold", "sa_mass", "decay_start", "ts_init", "fail_value")})
+    assert learner_options(ns)["chooser"] == "mass"
