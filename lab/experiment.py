@@ -380,6 +380,10 @@ def _train_cell(task: dict[str, Any], parent_brain: bytes | None, tmp: Path, run
     argv = ["train", *task["argv"], "--out", str(run), "--seed", str(task["seed"]),
             "--iterations", str(task["iterations"]), "--fast", "--no-progress", "--json",
             "--keep-checkpoints", ",".join(str(p) for p in task["eval_at"])]
+    if not task["continue"] and "--learner" not in task["argv"]:
+        # A setting names its learner or is the thesis's (with the options it gives), whatever
+        # `curiosom train` defaults to: the cells of a TOML mean the same work in every version.
+        argv += ["--learner", "thesis"]
     if task["continue"]:
         if parent_brain is None:
             raise RuntimeError(f"setting {task['setting']} continues {task['continue']}, whose brain is missing")

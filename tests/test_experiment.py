@@ -291,3 +291,45 @@ def test_every_builtin_runs_at_a_tiny_size(tmp_path):
         text = write_report([out])[0].read_text()
         assert ("## Go-to tests" in text) == (name != "unit")
         assert ("## Results" in text) == (name == "unit")
+
+
+def test_a_setting_without_learner_is_the_thesis_learner_whatever_train_defaults_to(tmp_path, monkeypatch):
+    import server.learner_flags as flags
+
+    monkeypatch.setattr(flags, "DEFAULT_LEARNER", "extended")
+    spec = _toml(tmp_path, """
+name = "pinned"
+seeds = "0"
+trials = 1
+eval_max_steps = 1
+
+[[setting]]
+name = "plain"
+grid = "5x5"
+iterations = 4
+
+[[setting]]
+name = "ext"
+grid = "5x5"
+learner = "extended"
+iterations = 4
+
+[[setting]]
+name = "l5"
+grid = "5x5"
+chooser = "mass"
+iterations = 4
+""", "pinned.toml")
+    assert _run(spec, tmp_path / "out", jobs=1)["failed"] == []
+
+    def agent(name):
+        return json.loads((tmp_path / f"out/cells/{name}/seed-0/config.json").read_text())["agent"]
+
+    assert agent("plain")["learner"] == "thesis" and agent("plain")["chooser"] == "ac"
+    assert agent("ext")["learner"] == "extended"
+    # options without a learner are the thesis learner with them (here: L5 is also extended)
+    assert agent("l5")["chooser"] == "mass" and agent("l5")["fail_value"] == "none"
+    # while curiosom train itself now follows the (patched) default
+    assert cli_main(["train", "--fast", "--no-progress", "--no-plots", "--iterations", "2",
+                     "--out", str(tmp_path / "t")]) == 0
+    assert json.loads((tmp_path / "t/config.json").read_text())["agent"]["learner"] == "extended"
