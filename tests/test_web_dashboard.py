@@ -315,3 +315,17 @@ def test_the_3d_frame_keeps_viser_in_its_desktop_layout(page, daemon):
     m = measure()
     assert m["hw"] < 400 and abs(m["inner"] - m["hw"]) < 1.5, m
     assert page.errors == []
+
+
+def test_the_head_posture_is_offered_only_on_a_three_axis_body(page, daemon):
+    open_live(page, daemon)
+    values = page.eval_on_selector_all("#posture option", "os => os.map(o => o.value)")
+    assert values == ["back", "belly", "left", "right", "sitting"]
+    daemon.robot_config = {"name": "fake", "tilt_axes": 3}
+    page.reload()
+    open_live(page, daemon)
+    page.wait_for_selector("#posture option[value='head']", state="attached", timeout=5000)
+    page.select_option("#posture", "head")
+    page.click("#btn-goto")
+    assert wait_until(lambda: posts(daemon, "/api/goto") and posts(daemon, "/api/goto")[-1]["body"] == {"posture": "head"})
+    assert page.errors == []

@@ -40,7 +40,7 @@ CHROMIUM_ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]
 POSTURES = {"back": (0.0, -1.0), "belly": (0.0, 1.0), "left": (-0.98, 0.2),
-            "right": (0.98, 0.2), "sitting": (0.0, -0.14)}
+            "right": (0.98, 0.2), "sitting": (0.0, -0.14), "head": (0.0, -0.14)}  # head: 2-axis reading
 
 
 # ----------------------------------------------------------------------------- browser
@@ -245,6 +245,7 @@ class FakeDaemon:
         self.accept_ws = True
         self.p_reach: dict[int, float] = {}  # per go-to target; 0.5 where not given
         self.goto_max_steps = 30
+        self.robot_config: dict[str, Any] = {"name": "fake", "tilt_axes": 2}  # /api/config's robot
         # If set, a go-to's step succeeds with this probability whatever p_reach says: a test
         # can show a p(reach) that needs no confirmation yet keep the go-to running.
         self.goto_step_success: float | None = None
@@ -500,7 +501,7 @@ class FakeDaemon:
 
         @app.get("/api/config")
         async def config() -> dict[str, Any]:
-            return {"viser_url": daemon.viser_url, "grid": daemon.geometry["kind"]}
+            return {"viser_url": daemon.viser_url, "grid": daemon.geometry["kind"], "robot": daemon.robot_config}
 
         @app.websocket("/ws")
         async def ws(websocket: WebSocket) -> None:

@@ -264,9 +264,19 @@ export async function loadConfig() {
     S.config = cfg;
     setViser(cfg && cfg.viser_url);
     renderLearner();
+    renderPostures(cfg);
   } catch (e) {
     $("#viser-none").textContent = `Could not read the daemon's config: ${e.message}`;
   }
+}
+// A 3-axis body's full-sphere grid can also aim at standing on the head (docs/algorithm.md
+// L7); a 2-axis daemon refuses it, so the choice is offered only where it means something.
+export function renderPostures(cfg) {
+  const sel = $("#posture");
+  const sphere = !!(cfg && cfg.robot && cfg.robot.tilt_axes === 3);
+  const have = sel.querySelector("option[value='head']");
+  if (sphere && !have) sel.appendChild(el("option", { value: "head" }, "head (upside down)"));
+  if (!sphere && have) have.remove();
 }
 export function setViser(raw) {
   const host = $("#view3d");
