@@ -22,7 +22,8 @@ EXTENSION_CHOOSERS = ("mass", "conn")
 # Chosen on seeds 0-9 (docs/experiments/learner-ablation, learner-combo) by a rule fixed
 # before the combinations were read: the best mean go-to, a combination only if it beats the
 # best single option by 0.02. L5 (the mass-change chooser) alone; L5 + L6b tied it (0.570
-# both), the other combinations were lower. Judged on seeds 100-109: learner-confirm.
+# both), the other combinations were lower. Not confirmed on seeds 100-109 (learner-confirm:
+# 0.463 against the thesis's 0.515, p = 0.38), so it is not the default (server/learner_flags).
 EXTENDED: dict[str, Any] = dict(THESIS)
 EXTENDED_CHOOSER: str | None = "mass"  # None would leave the chooser out of the preset
 # A preset is AgentConfig fields. thesis names no chooser: Experiment 2's AC, AC_w=0 and RA
