@@ -24,6 +24,7 @@ from typing import Any
 
 import httpx
 
+from hardware.postures import NAMED_UP
 from server.commands import GotoBody, run_command
 from server.hub import until_first
 from server.runtime import Runtime
@@ -69,6 +70,9 @@ class ViewBridge:
                     "on_resume": lambda: self._command("resume"),
                     "on_goto": lambda body: self._command("goto", body),
                     "control_header": (CONTROL_HEADER, self._control_secret)}
+        # a full-sphere (3-axis) state space can also aim at standing on the head
+        if getattr(self.runtime.agent.space, "full_sphere", False):
+            controls["postures"] = list(NAMED_UP)
         try:
             # Building the scene and binding the port take a moment: off the event loop.
             # Loopback only, whatever the daemon binds: browsers come through the proxy.

@@ -178,6 +178,13 @@ def test_daemon_runs_a_three_axis_body(tmp_path: Path, capsys):
         assert pv.json()["target"] != target_state(runtime.agent, "sitting")
         assert client.post("/api/checkpoint", headers=auth).status_code == 200
     assert read_checkpoint(tmp_path / "ok" / "brain.npz")[0]["robot"]["tilt_axes"] == 3
+    # The 3D view's go-to drop-down offers "head" too (on a 2-axis body it does not).
+    with daemon(tmp_path / "view", paused=True, grid="13x6S", robot_options={"tilt_axes": 3},
+                viser=True, viser_port=0) as (client, runtime):
+        bridge = getattr(client.app.state, "view", None)
+        view = bridge.view if bridge is not None else None
+        assert view is not None, "the daemon did not start the 3D view"
+        assert "head" in view._dd_posture.options and "sitting" in view._dd_posture.options
 
 
 def test_a_two_axis_daemon_refuses_the_head_posture_with_a_reason(tmp_path: Path):
