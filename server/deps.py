@@ -35,8 +35,13 @@ def token_ok(settings: Settings, given: str | None) -> bool:
     return secrets.compare_digest(given.encode(), settings.token.encode())
 
 
-def require_token(settings: SettingsDep,
+def require_token(conn: HTTPConnection, settings: SettingsDep,
                   creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> None:
+    # A browser cannot send the bearer header across origins without a CORS grant, which the
+    # daemon never gives; refusing a foreign Origin as well keeps that true if a proxy or a
+    # future middleware ever did (the same rule as the websockets').
+    if not origin_allowed(conn, settings):
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"origin {conn.headers.get('origin')!r} not allowed")
     if creds is None or not token_ok(settings, creds.credentials):
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong bearer token",
                             headers={"WWW-Authenticate": "Bearer"})

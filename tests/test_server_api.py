@@ -98,6 +98,20 @@ def test_mutating_endpoints_need_the_token(sim, path: str, headers: dict[str, st
     assert status(client)["mode"] == before and runtime.agent.goto_state is None
 
 
+@pytest.mark.parametrize("path", ["/api/pause", "/api/resume", "/api/stop", "/api/checkpoint", "/api/goto"])
+@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://127.0.0.1:9999"])
+def test_a_foreign_origin_is_refused_even_with_the_token(sim, path: str, origin: str) -> None:
+    client, runtime = sim
+    before = status(client)["mode"]
+    r = client.post(path, headers={**H, "Origin": origin}, json={"state": 1} if path.endswith("goto") else None)
+    assert r.status_code == 403 and "origin" in r.json()["detail"]
+    assert status(client)["mode"] == before and runtime.agent.goto_state is None
+    # the page the daemon served (Origin = the Host it was sent to) may
+    if path == "/api/checkpoint":
+        same = client.post(path, headers={**H, "Host": "127.0.0.1:8000", "Origin": "http://127.0.0.1:8000"})
+        assert same.status_code == 200
+
+
 @pytest.mark.parametrize("body", [
     {"state": 25}, {"state": -1}, {"state": "3"}, {"state": 2.0}, {"state": True},
     {"k": [6, 1]}, {"k": [0, 2]}, {"k": [1]}, {"k": [1, 2, 3, 4]}, {"posture": "upside-down"},
