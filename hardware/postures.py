@@ -29,3 +29,8 @@ NAMED_UP: dict[str, tuple[float, float, float]] = {
 def named_reading(name: str, axes: int = 2) -> tuple[float, ...]:
     """The resting reading of a named posture for a sensor of ``axes`` axes (KeyError if none)."""
     return NAMED_UP[name] if axes == 3 else NAMED_TILTS[name]
+
+
+def posture_names(axes: int = 2) -> list[str]:
+    """The named postures a state space over ``axes`` tilt axes can aim at (3: also "head")."""
+    return list(NAMED_UP if axes == 3 else NAMED_TILTS)

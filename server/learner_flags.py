@@ -96,8 +96,6 @@ def continue_config(cfg_d: dict[str, Any], args: argparse.Namespace) -> dict[str
 def with_learner(settings: Any, args: argparse.Namespace) -> Any:
     """Daemon settings with the learner flags merged into ``[agent]`` (flags win, then [agent])."""
     default = {} if args.learner else learner_options(args, default=True)
-    given = {**(PRESETS[args.learner] if args.learner else {}), **explicit_options(args)}
-    if getattr(args, "chooser", None) is not None:
-        given["chooser"] = args.chooser
+    given = learner_options(args, default=False)  # the named preset, the option flags, --chooser
     agent = {**default, **settings.agent, **given}
     return settings.model_copy(update={"agent": agent})

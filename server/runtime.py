@@ -36,7 +36,7 @@ import numpy as np
 from core.iteration import act, observe
 from hardware.errors import CommunicationError, CuriosomError, SimulationDivergedError
 from hardware.interlock import MotionPermit
-from hardware.postures import NAMED_TILTS, NAMED_UP, named_reading
+from hardware.postures import NAMED_TILTS, NAMED_UP, named_reading, posture_names
 from hardware.robot import Robot
 from hardware.thermal import RestRequired
 from server import sdnotify
@@ -451,7 +451,7 @@ class Runtime:
         if posture is not None:
             sphere = bool(getattr(space, "full_sphere", False))
             if posture not in NAMED_UP:
-                raise InvalidTargetError(f"unknown posture {posture!r}; known: {sorted(NAMED_UP if sphere else NAMED_TILTS)}")
+                raise InvalidTargetError(f"unknown posture {posture!r}; known: {sorted(posture_names(3 if sphere else 2))}")
             if not sphere and posture not in NAMED_TILTS:
                 raise InvalidTargetError(f"posture {posture!r} needs the full-sphere state space of a 3-axis "
                                          f"body (--tilt-axes 3): a 2-axis sensor cannot tell it from sitting")

@@ -24,7 +24,7 @@ from typing import Any
 
 import httpx
 
-from hardware.postures import NAMED_UP
+from hardware.postures import posture_names
 from server.commands import GotoBody, run_command
 from server.hub import until_first
 from server.runtime import Runtime
@@ -72,7 +72,7 @@ class ViewBridge:
                     "control_header": (CONTROL_HEADER, self._control_secret)}
         # a full-sphere (3-axis) state space can also aim at standing on the head
         if getattr(self.runtime.agent.space, "full_sphere", False):
-            controls["postures"] = list(NAMED_UP)
+            controls["postures"] = posture_names(3)
         try:
             # Building the scene and binding the port take a moment: off the event loop.
             # Loopback only, whatever the daemon binds: browsers come through the proxy.
