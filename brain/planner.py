@@ -281,20 +281,34 @@ class Planner:
         p = self.p_success()
         allowed = self.init
         stay = self.model == "success" and self.fail_value == "stay"
+        full = self.model == "full"
+        gamma, dst, starts, tol = self.gamma, self.dst, self.starts, self.vi_tol
+        # The sweep below is q = p (R + gamma V(s_g)), then blocked actions -> -inf and V = the
+        # max per state, written in place with buffers made once: M is small (169 on 5x5), so
+        # a sweep's cost is numpy's per-call overhead, not arithmetic. Each elementwise
+        # operation is the one the plain expression does, so the result is bit-identical.
+        blocked = np.flatnonzero(~allowed)
+        den = 1.0 - (1.0 - p) * gamma if stay else None  # see below: same fixed point, faster sweeps
+        largest = np.maximum.reduce
         v = v0.copy()
         q = np.zeros_like(p)
+        diff = np.empty_like(v)
         sweeps = 0
         for sweeps in range(1, self.vi_max_sweeps + 1):
-            q = p * (reward + self.gamma * v[self.dst])
-            if self.model == "full":
-                q += self.gamma * self._fail_term(v)
-            elif stay:
-                q /= 1.0 - (1.0 - p) * self.gamma  # see below: same fixed point, faster sweeps
-            q[~allowed] = -np.inf
-            v_new = np.maximum.reduceat(q, self.starts)
-            delta = float(np.max(np.abs(v_new - v)))
+            q = v.take(dst)
+            q *= gamma
+            q += reward
+            q *= p
+            if full:
+                q += gamma * self._fail_term(v)
+            elif den is not None:
+                q /= den
+            q[blocked] = -np.inf
+            v_new = np.maximum.reduceat(q, starts)
+            np.subtract(v_new, v, out=diff)
+            delta = float(largest(np.abs(diff, out=diff)))
             v = v_new
-            if delta <= self.vi_tol * max(float(np.max(np.abs(v))), 1e-12):
+            if delta <= tol * max(float(largest(np.abs(v, out=diff))), 1e-12):
                 break
         if stay:
             # L6b: Q = P (R + gamma V(s_g)) + (1 - P) gamma V(s_i). Its fixed point in V is that of

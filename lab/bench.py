@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from brain import Agent, AgentConfig
+from server.cli import CliError
 
 BRAIN_CASES = [
     ("5x5", 1), ("13x3s", 1), ("5x5x3", 1), ("7x7", 2), ("50x50", 1), ("100x100", 1),
@@ -66,7 +67,8 @@ def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20,
             elif time.perf_counter() > deadline and len(times) >= 20:
                 break
     t = np.array(times) * 1e3
-    return {"grid": grid, "ra": ra, "n": agent.space.n, "m": agent.space.m, "steps": len(times),
+    return {"grid": grid, "ra": ra, "learner": agent.config.learner, "chooser": agent.config.chooser,
+            "n": agent.space.n, "m": agent.space.m, "steps": len(times),
             "ms_mean": float(t.mean()), "ms_median": float(np.median(t)), "ms_p95": float(np.percentile(t, 95)),
             "sweeps_mean": float(np.mean(sweeps)), "us_per_sa": float(t.mean() * 1e3 / agent.space.m),
             # CPU time of this process per step: what the step costs on a machine shared with others
@@ -82,12 +84,19 @@ def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str, str]]) -> str:
 
 def _brain_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
-    opts = ALL_OPTIONS if args.all_options else None
-    cases = [c for c in BRAIN_CASES if not opts or c[0] in ("5x5", "13x3s", "5x5x3", "7x7")]  # N <= 100
+    from brain.learner import PRESETS
+
+    if args.all_options and args.learner:
+        raise CliError("--all-options and --learner are two different option sets: give one")
+    opts = ALL_OPTIONS if args.all_options else (dict(PRESETS[args.learner]) if args.learner else None)
+    small_only = args.all_options or args.learner == "extended"  # their target is up to N = 100
+    cases = [c for c in BRAIN_CASES if not small_only or c[0] in ("5x5", "13x3s", "5x5x3", "7x7")]
     rows = [bench_brain_case(g, ra, seconds=args.seconds, options=opts)
             for g, ra in tqdm(cases, desc="bench brain", unit="grid", disable=args.json)]
     if args.json:
-        print(json.dumps({"machine": platform.processor() or platform.machine(), "cases": rows}))
+        print(json.dumps({"machine": platform.processor() or platform.machine(),
+                          "learner": "all-options" if args.all_options else (args.learner or "thesis"),
+                          "options": opts or {}, "cases": rows}))
     else:
         print(_table(rows, [("grid", "grid", ""), ("ra", "r_a", "d"), ("n", "N", "d"), ("m", "M", "d"),
                             ("ms_mean", "ms/step mean", ".3f"), ("ms_median", "median", ".3f"),
@@ -105,6 +114,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--seconds", type=float, default=2.0, help="timed seconds per grid")
     b.add_argument("--all-options", action="store_true",
                    help="every learner option on (issue 12), on the grids with N <= 100")
+    b.add_argument("--learner", choices=("thesis", "extended"), default=None,
+                   help="a learner preset (brain/learner.py); the default is the thesis's brain")
     b.set_defaults(func=_brain_cmd)
     try:
         import lab.bench_sim as bench_sim

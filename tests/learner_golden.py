@@ -61,7 +61,39 @@ def produce(**extra: object) -> dict[str, np.ndarray]:
     return out
 
 
+# The learner options are pinned too, so that a change made for speed cannot move them either.
+# ``python -m tests.learner_golden options`` wrote this file from the brain of commit d9dd98e,
+# before value iteration was rewritten in place (bench brain, issue 12).
+GOLDEN_OPTIONS = GOLDEN.with_name("learner_golden_options.npz")
+OPTION_SCENARIOS = ("ac", "sph")
+PINNED = ("states", "goals", "postures", "modes", "ckpt.planner.v", "ckpt.planner.q", "ckpt.som.m")
+
+
+def option_sets() -> dict[str, dict[str, object]]:
+    from brain.learner import PRESETS
+    from lab.bench import ALL_OPTIONS
+
+    return {"all-options": dict(ALL_OPTIONS), "extended": dict(PRESETS["extended"]),
+            "stay": dict(fail_value="stay"), "full": dict(transition_model="full")}
+
+
+def produce_options() -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for opt_name, opts in option_sets().items():
+        for name in OPTION_SCENARIOS:
+            agent = Agent(AgentConfig(**{**SCENARIOS[name], **opts}))  # type: ignore[arg-type]
+            res = run(agent)
+            out.update({f"{opt_name}/{name}/{k}": res[k] for k in PINNED})
+    return out
+
+
 if __name__ == "__main__":
+    import sys
+
     GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(GOLDEN, **produce())
-    print(f"wrote {GOLDEN}")
+    if sys.argv[1:] == ["options"]:
+        np.savez_compressed(GOLDEN_OPTIONS, **produce_options())
+        print(f"wrote {GOLDEN_OPTIONS}")
+    else:
+        np.savez_compressed(GOLDEN, **produce())
+        print(f"wrote {GOLDEN}")

@@ -9,7 +9,7 @@ import pytest
 
 from brain import Agent, AgentConfig
 from brain.learner import PRESETS
-from tests.learner_golden import GOLDEN, SCENARIOS, produce, run
+from tests.learner_golden import GOLDEN, GOLDEN_OPTIONS, SCENARIOS, produce, produce_options, run
 
 
 @pytest.fixture(scope="module")
@@ -38,3 +38,13 @@ def test_each_option_changes_the_run(golden, option):
     agent = Agent(AgentConfig(**{**SCENARIOS["ac"], **option}))  # type: ignore[arg-type]
     now = run(agent)
     assert not np.array_equal(now["postures"], golden["ac/postures"])
+
+
+def test_every_learner_option_reproduces_its_pinned_run():
+    """The options' runs are pinned too (tests/data/learner_golden_options.npz), so speed work
+    on the shared code (value iteration, the step) cannot change what an option learns."""
+    now = produce_options()
+    with np.load(GOLDEN_OPTIONS) as d:
+        assert sorted(d.files) == sorted(now)
+        for key in d.files:
+            assert np.array_equal(now[key], d[key]), key
