@@ -14,6 +14,7 @@ from brain.metrics import M_PRIME, failure_histogram, failure_probability
 from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
 
+EDGE_USES = ("both", "goto")
 FORMAT = "curiosom-brain"
 FORMAT_VERSION = 1
 
@@ -44,6 +45,7 @@ class AgentConfig:
     # the thesis. chooser "mass" / "conn" and transition_model "full" are options too.
     edge_postures: bool = False  # L1: a direct coordinate per state-action, two-step execution
     edge_threshold: float = 1.0  # L1: edge mass needed before its posture replaces the node's
+    edge_use: str = "both"  # L1: "both" (learning and go-to) or "goto" (go-to only: learning is the thesis's)
     sa_mass: bool = False  # L2: a node's mass is the sum of its incoming state-actions' masses
     decay_start: bool = False  # L3: a failed transition decays the start node too
     ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
@@ -66,12 +68,15 @@ class AgentConfig:
             ("goto_max_steps", isinstance(self.goto_max_steps, int) and self.goto_max_steps >= 1, "an integer >= 1"),
             ("goto_min_p", 0.0 <= self.goto_min_p <= 1.0, "in [0, 1]"),
             ("edge_threshold", math.isfinite(self.edge_threshold) and self.edge_threshold >= 0, "finite and >= 0"),
+            ("edge_use", self.edge_use in EDGE_USES, f"one of {EDGE_USES}"),
             ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
         ]
         for name, ok, what in checks:
             if not ok:
                 raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
+        if self.edge_use != "both" and not self.edge_postures:
+            raise ValueError(f"edge_use={self.edge_use!r} needs edge_postures=True (it says where edge postures are used)")
         if self.fail_value == "stay" and self.transition_model == "full":
             raise ValueError("fail_value='stay' needs transition_model='success' "
                              "(the full model already values where failures lead)")
@@ -236,7 +241,9 @@ class Agent:
         if self.goto_state is not None:
             goto_info = self._goto_progress(s_c, attempt_mode)
         mode = "goto" if self.goto_state is not None else "learn"
-        settle = kind == "edge" and bool(success)
+        # With edge_use "goto" a go-to arrival is left from x_{A->B} itself: that posture is one
+        # the body arrived in B with, and learning (the thesis's) never settles either.
+        settle = kind == "edge" and bool(success) and self.config.edge_use == "both"
         if settle:
             # L1: arrived in B with x_{A->B}; the second step goes to x_B, so that B is always
             # left from the same posture (section 6.2.6).
@@ -244,7 +251,7 @@ class Agent:
             self.settles += 1
         elif mode == "goto":
             next_goal = self.planner.choose(s_c, self.rng, q=self._goto_q)  # greedy on P_SA
-            x_t = self._target(s_c, next_goal, explore=self.config.goto_explore)
+            x_t = self._target(s_c, next_goal, explore=self.config.goto_explore, goto=True)
         else:
             next_goal = self.planner.choose(s_c, self.rng)  # 6. ask the RL for the next goal
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
@@ -253,10 +260,11 @@ class Agent:
                           rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info,
                           settle)
 
-    def _target(self, s: int, goal: int, explore: bool = True) -> np.ndarray:
-        """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1)."""
+    def _target(self, s: int, goal: int, explore: bool = True, goto: bool = False) -> np.ndarray:
+        """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1;
+        with edge_use "goto", in go-to only)."""
         if self.edges is not None:
-            e = self.space.edge(s, goal)
+            e = self.space.edge(s, goal) if goto or self.config.edge_use == "both" else None
             if e is not None and self.edges.earned(e):
                 self.pending_kind = "edge"
                 return self.edges.target(e, self.rng, explore)

@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 # The options and their thesis values. chooser and transition_model are shared with the
 # thesis's own experiments (Experiment 2 varies the chooser), so only their extensions count.
 THESIS: dict[str, Any] = {
-    "edge_postures": False, "edge_threshold": 1.0, "sa_mass": False, "decay_start": False,
+    "edge_postures": False, "edge_threshold": 1.0, "edge_use": "both", "sa_mass": False, "decay_start": False,
     "ts_init": "once", "fail_value": "none",
 }
 EXTENSION_CHOOSERS = ("mass", "conn")

@@ -9,12 +9,13 @@ import argparse
 import math
 from typing import Any
 
+from brain.agent import EDGE_USES
 from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
 
 DEFAULT_LEARNER = "thesis"  # what `curiosom run` and `curiosom train` use without --learner
-_FLAGS = ("edge_postures", "edge_threshold", "sa_mass", "decay_start", "ts_init", "fail_value")
+_FLAGS = ("edge_postures", "edge_threshold", "edge_use", "sa_mass", "decay_start", "ts_init", "fail_value")
 
 
 def _threshold(text: str) -> float:
@@ -38,6 +39,8 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="L1: a posture per state-action, two-step execution")
     g.add_argument("--edge-threshold", type=_threshold, default=None, metavar="M",
                    help="L1: edge mass before its posture is used (default 1.0)")
+    g.add_argument("--edge-use", choices=list(EDGE_USES), default=None,
+                   help="L1: where edge postures are used: 'both' (default) or 'goto' (learning stays the thesis's)")
     g.add_argument("--sa-mass", action="store_true", default=None, help="L2: per-state-action mass")
     g.add_argument("--decay-start", action="store_true", default=None,
                    help="L3: a failure decays the start node too")

@@ -90,6 +90,8 @@ def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     merged = with_learner(s, _parse("--learner", "extended", "--chooser", "ra")).agent
     assert merged == {**PRESETS["extended"], "chooser": "ra"}  # the flags win over [agent]
     assert learner_options(_parse("--decay-start")) == {"decay_start": True}
+    assert learner_options(_parse("--edge-postures", "--edge-use", "goto")) == {"edge_postures": True,
+                                                                                "edge_use": "goto"}
 
 
 def test_api_config_says_which_learner_runs(tmp_path: Path):

@@ -9,7 +9,7 @@ import pytest
 from brain import Agent, AgentConfig, Planner, make_space
 from brain.hypersom import HyperSOM
 from brain.learner import PRESETS, reconcile
-from tests.learner_golden import run
+from tests.learner_golden import run, world
 
 ALL_ON = dict(edge_postures=True, edge_threshold=0.5, sa_mass=True, decay_start=True,
               ts_init="per_neighbour", fail_value="stay", chooser="conn")
@@ -84,6 +84,42 @@ def test_goto_uses_the_edge_postures():
     a.start_goto(13)
     res = a.step(np.zeros(3), a.space.g[12])
     assert res.mode == "goto" and np.allclose(res.x_target, 0.25)
+
+
+def test_edge_postures_for_goto_only_leave_learning_the_thesiss():
+    """edge_use "goto": edges are built while learning, but learning's targets, goals and rng
+    draws are the thesis learner's, bit for bit; go-tos use the earned edges and never make the
+    second step."""
+    thesis = run(Agent(AgentConfig(grid="5x5", chooser="ac")), steps=200, goto_at=-1)
+    cfg = AgentConfig(grid="5x5", chooser="ac", edge_postures=True, edge_use="goto", edge_threshold=0.5)
+    agent = Agent(cfg)
+    now = run(agent, steps=200, goto_at=-1)
+    for k in ("states", "goals", "postures"):
+        assert np.array_equal(now[k], thesis[k]), k
+    assert int(np.count_nonzero(agent.edges.m >= 0.5)) > 10 and agent.settles == 0
+    # Go-tos from where learning left the body: each step's posture is an earned edge's when
+    # there is one for the chosen transition, and there is no settle move.
+    rng = np.random.default_rng(7)
+    w = rng.normal(0.0, 0.7, (2, cfg.dim_x))
+    x, kinds = np.clip(now["postures"][-1], -1, 1), []
+    for target in range(agent.space.n):
+        agent.start_goto(target, max_steps=5)
+        while agent.goto_state is not None:
+            res = agent.step(x, agent.space.global_from_sensors(world(x, w, rng)))
+            if res.mode == "goto":
+                e = agent.space.edge(res.state, res.next_goal)
+                kinds.append(agent.pending_kind)
+                assert agent.pending_kind == ("edge" if agent.edges.earned(e) else "node")
+                assert not res.settle
+            x = res.x_target
+    assert "edge" in kinds and agent.settles == 0
+
+
+def test_edge_use_needs_edge_postures():
+    with pytest.raises(ValueError, match="edge_use='goto' needs edge_postures=True"):
+        AgentConfig(edge_use="goto")
+    with pytest.raises(ValueError, match="edge_use must be one of"):
+        AgentConfig(edge_postures=True, edge_use="learn")
 
 
 # -- L2: per-state-action mass --------------------------------------------------------------
