@@ -36,7 +36,7 @@ import logging
 import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -197,11 +197,14 @@ class Run:
     arrays: dict[str, np.ndarray]
     config: dict[str, Any]
     reuse_robot: bool = True
+    goto_explore: bool | None = None  # None: the brain's own; False: go-to sends x_i itself (C16)
     _robot: Any = None
 
     def agent(self, seed: list[int]) -> Agent:
         agent = Agent.from_state(self.header["agent"], self.arrays)
         agent.rng = np.random.default_rng(seed)  # trials differ in the go-to's GetTarget samples
+        if self.goto_explore is not None:
+            agent.config = replace(agent.config, goto_explore=self.goto_explore)
         if agent.goto_state is not None:
             agent.stop_goto()
         agent.discard_pending()
@@ -333,9 +336,10 @@ def directions_for(tests: list[str]) -> list[str]:
 
 def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | None = None,
                  threshold: float = 0.5, config: dict[str, Any] | None = None,
-                 reuse_robot: bool = True) -> dict[str, Any]:
+                 reuse_robot: bool = True, goto_explore: bool | None = None) -> dict[str, Any]:
     run = load_run(path, config)
     run.reuse_robot = reuse_robot
+    run.goto_explore = goto_explore
     probe = run.agent([seed])
     steps = int(max_steps or probe.config.goto_max_steps)
     tests = tests_for(probe)
@@ -355,7 +359,8 @@ def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | No
         log.warning("%s: %d trial(s) skipped: %s", path, len(skipped), skipped[0]["skipped"])
     directions = summarize(records, directions_for(tests))
     return {"run": str(path), "iteration": int(run.header.get("iteration", 0)),
-            "grid": probe.config.grid, "robot": (run.header.get("robot") or {}).get("name"),
+            "grid": probe.config.grid, "goto_explore": probe.config.goto_explore,
+            "robot": (run.header.get("robot") or {}).get("name"),
             "body": run.config.get("body"), "trials": trials, "seed": seed, "max_steps": steps,
             "threshold": threshold, "targets": {n: target_state(probe, n) for n in target_names(probe)},
             "skipped": len(skipped), "directions": directions, "table": table_cells(directions, threshold),
@@ -433,8 +438,9 @@ def format_table(directions: dict[str, dict[str, Any]], cells: dict[str, str], t
     return "\n".join(lines)
 
 
-def _eval_job(args: tuple[Path, int, int, int | None, float]) -> dict[str, Any]:
-    return evaluate_run(*args)
+def _eval_job(args: tuple[Path, int, int, int | None, float, bool | None]) -> dict[str, Any]:
+    path, trials, seed, max_steps, threshold, goto_explore = args
+    return evaluate_run(path, trials, seed, max_steps, threshold, goto_explore=goto_explore)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -452,7 +458,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     grids = {load_run(p).header["agent"]["config"]["grid"] for p in args.runs}  # bad input before any trial
     if len(grids) > 1:
         raise CliError(f"cannot average runs of different grids: {sorted(grids)}; evaluate them one by one")
-    jobs = [(p, args.trials, args.seed, args.max_steps, args.threshold) for p in args.runs]
+    explore = False if args.goto_exact else None
+    jobs = [(p, args.trials, args.seed, args.max_steps, args.threshold, explore) for p in args.runs]
     if args.jobs > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
             results = list(pool.map(_eval_job, jobs))
@@ -485,6 +492,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="step limit of one go-to (default the brain's, 30)")
     p.add_argument("--threshold", type=float, default=0.5, help="success rate for a direction to count as working")
     p.add_argument("--jobs", type=int, default=1, help="runs evaluated in parallel (at most 2 on this machine)")
+    p.add_argument("--goto-exact", action="store_true",
+                   help="go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

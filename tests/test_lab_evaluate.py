@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from brain import Agent, AgentConfig
@@ -152,3 +153,26 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureF
     assert "--max-steps" in one_line(str(tmp_path), "--max-steps", "0")
     (tmp_path / "brain.npz").write_bytes(b"junk")
     assert "not a readable checkpoint" in one_line(str(tmp_path))
+
+
+def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkeypatch):
+    """--goto-exact (goto_explore=False): each go-to move is x_i itself, with no GetTarget noise;
+    by default the brain's own GetTarget samples are sent."""
+    sent: dict[bool, list[tuple[np.ndarray, np.ndarray]]] = {True: [], False: []}
+    real = Agent.step
+
+    def spy(self, x, g):
+        res = real(self, x, g)
+        if res.mode == "goto" and not res.settle:
+            sent[self.config.goto_explore].append((res.x_target, np.clip(self.som.x[res.next_goal], -1, 1)))
+        return res
+
+    monkeypatch.setattr(Agent, "step", spy)
+    exact = ev.evaluate_run(bioloid_run, trials=1, seed=4, max_steps=3, goto_explore=False)
+    noisy = ev.evaluate_run(bioloid_run, trials=1, seed=4, max_steps=3)
+    assert exact["goto_explore"] is False and noisy["goto_explore"] is True
+    assert sent[False] and all(np.array_equal(x, node) for x, node in sent[False])
+    assert sent[True] and not all(np.array_equal(x, node) for x, node in sent[True])
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "2", "--goto-exact", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["goto_explore"] is False
