@@ -39,6 +39,7 @@ class AgentConfig:
     goto_explore: bool = True  # go-to samples GetTarget around x_i (False: x_i exactly)
     goto_max_steps: int = 30  # step limit of one go-to
     goto_min_p: float = 0.25  # believed reachable when the greedy path succeeds with at least this
+    goto_widen: bool = False  # G1: each failed go-to attempt at s->g doubles that attempt's search radius (max 1)
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -129,11 +130,13 @@ class EdgePostures:
     def earned(self, e: int) -> bool:
         return bool(self.m[e] > 0 and self.m[e] >= self.threshold)
 
-    def target(self, e: int, rng: np.random.Generator, explore: bool = True) -> np.ndarray:
+    def target(self, e: int, rng: np.random.Generator, explore: bool = True, widen: float = 1.0) -> np.ndarray:
         """GetTarget (Algorithm 3) around x_{i->g} with the edge's own search radius."""
         if not explore:
             return np.clip(self.x[e], -1.0, 1.0)
         r = 1.0 / (1.0 + self.m[e])
+        if widen != 1.0:
+            r = min(1.0, widen * r)  # G1: a widened go-to retry, never beyond an empty node's radius
         u = rng.random()
         dx = rng.standard_normal(self.x.shape[1])
         return np.clip(self.x[e] + r * u * dx, -1.0, 1.0)
@@ -211,6 +214,9 @@ class Agent:
         if self.pending is not None:
             prev, goal, attempt_mode = self.pending
             success = s_c == goal
+            if attempt_mode == "goto" and not success and kind != "settle" and self.goto_state is not None:
+                fails = self.goto_state.setdefault("_fails", {})  # a checkpoint from before G1 has none
+                fails[f"{prev}>{goal}"] = fails.get(f"{prev}>{goal}", 0) + 1
         else:
             attempt_mode = "learn"
         if kind == "settle":
@@ -262,14 +268,17 @@ class Agent:
 
     def _target(self, s: int, goal: int, explore: bool = True, goto: bool = False) -> np.ndarray:
         """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1;
-        with edge_use "goto", in go-to only)."""
+        with edge_use "goto", in go-to only). G1 widens a go-to retry's radius."""
+        widen = 1.0
+        if goto and self.config.goto_widen and self.goto_state is not None:
+            widen = 2.0 ** self.goto_state.get("_fails", {}).get(f"{s}>{goal}", 0)
         if self.edges is not None:
             e = self.space.edge(s, goal) if goto or self.config.edge_use == "both" else None
             if e is not None and self.edges.earned(e):
                 self.pending_kind = "edge"
-                return self.edges.target(e, self.rng, explore)
+                return self.edges.target(e, self.rng, explore, widen)
             self.pending_kind = "node"
-        return self.som.target(goal, self.rng, explore=explore)
+        return self.som.target(goal, self.rng, explore=explore, widen=widen)
 
     def _rho(self, s: int) -> float:
         """The success probability 1 - rho of eq 3.9 for one node (the mass chooser's measure)."""
@@ -302,7 +311,7 @@ class Agent:
         reach = self.planner.reach_probability(target, q, horizon=steps)
         visited = bool(self.visits[target] > 0)
         self.goto_state = {"target": target, "max_steps": steps, "steps": 0, "reached": False,
-                           "done": False, "visited": visited, "_reach": reach.tolist()}
+                           "done": False, "visited": visited, "_reach": reach.tolist(), "_fails": {}}
         self.som.frozen = True
         return self.goto_info()
 

@@ -154,12 +154,17 @@ class HyperSOM:
         return xs, ms
 
     # -- Algorithm 3 -------------------------------------------------------------------------
-    def target(self, i: int, rng: np.random.Generator, explore: bool = True) -> np.ndarray:
-        """GetTarget: x_i + (1/(1+m_i)) u n, u ~ U(0,1), n ~ N(0, I), clamped to [-1, 1] (eqs 2.13-2.15)."""
+    def target(self, i: int, rng: np.random.Generator, explore: bool = True, widen: float = 1.0) -> np.ndarray:
+        """GetTarget: x_i + (1/(1+m_i)) u n, u ~ U(0,1), n ~ N(0, I), clamped to [-1, 1] (eqs 2.13-2.15).
+
+        ``widen`` (G1, go-to retries only) multiplies the radius, capped at 1, the radius of a
+        node without mass."""
         x = self.x[i]
         if not explore:
             return np.clip(x, -1.0, 1.0)
         r = 1.0 / (1.0 + self.m[i])  # eq 2.14
+        if widen != 1.0:
+            r = min(1.0, widen * r)
         u = rng.random()
         dx = rng.standard_normal(self.dim_x)
         return np.clip(x + r * u * dx, -1.0, 1.0)

@@ -190,6 +190,9 @@ class Session:
 
 
 # ----------------------------------------------------------------------------- loading
+GOTO_OVERRIDES = ("goto_explore", "goto_widen")  # AgentConfig fields that only go-to reads
+
+
 @dataclass
 class Run:
     path: Path
@@ -197,14 +200,16 @@ class Run:
     arrays: dict[str, np.ndarray]
     config: dict[str, Any]
     reuse_robot: bool = True
-    goto_explore: bool | None = None  # None: the brain's own; False: go-to sends x_i itself (C16)
+    # Go-to settings to use instead of the brain's own (AgentConfig fields that only go-to reads):
+    # goto_explore=False sends x_i itself (C16), goto_widen=True widens retries (G1).
+    overrides: dict[str, Any] = field(default_factory=dict)
     _robot: Any = None
 
     def agent(self, seed: list[int]) -> Agent:
         agent = Agent.from_state(self.header["agent"], self.arrays)
         agent.rng = np.random.default_rng(seed)  # trials differ in the go-to's GetTarget samples
-        if self.goto_explore is not None:
-            agent.config = replace(agent.config, goto_explore=self.goto_explore)
+        if self.overrides:
+            agent.config = replace(agent.config, **self.overrides)
         if agent.goto_state is not None:
             agent.stop_goto()
         agent.discard_pending()
@@ -336,10 +341,14 @@ def directions_for(tests: list[str]) -> list[str]:
 
 def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | None = None,
                  threshold: float = 0.5, config: dict[str, Any] | None = None,
-                 reuse_robot: bool = True, goto_explore: bool | None = None) -> dict[str, Any]:
+                 reuse_robot: bool = True, goto: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``goto``: go-to settings instead of the brain's own (GOTO_OVERRIDES fields)."""
+    bad = sorted(set(goto or {}) - set(GOTO_OVERRIDES))
+    if bad:
+        raise CliError(f"not a go-to setting: {', '.join(bad)} (one of {', '.join(GOTO_OVERRIDES)})")
     run = load_run(path, config)
     run.reuse_robot = reuse_robot
-    run.goto_explore = goto_explore
+    run.overrides = dict(goto or {})
     probe = run.agent([seed])
     steps = int(max_steps or probe.config.goto_max_steps)
     tests = tests_for(probe)
@@ -359,7 +368,7 @@ def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | No
         log.warning("%s: %d trial(s) skipped: %s", path, len(skipped), skipped[0]["skipped"])
     directions = summarize(records, directions_for(tests))
     return {"run": str(path), "iteration": int(run.header.get("iteration", 0)),
-            "grid": probe.config.grid, "goto_explore": probe.config.goto_explore,
+            "grid": probe.config.grid, **{k: getattr(probe.config, k) for k in GOTO_OVERRIDES},
             "robot": (run.header.get("robot") or {}).get("name"),
             "body": run.config.get("body"), "trials": trials, "seed": seed, "max_steps": steps,
             "threshold": threshold, "targets": {n: target_state(probe, n) for n in target_names(probe)},
@@ -438,9 +447,9 @@ def format_table(directions: dict[str, dict[str, Any]], cells: dict[str, str], t
     return "\n".join(lines)
 
 
-def _eval_job(args: tuple[Path, int, int, int | None, float, bool | None]) -> dict[str, Any]:
-    path, trials, seed, max_steps, threshold, goto_explore = args
-    return evaluate_run(path, trials, seed, max_steps, threshold, goto_explore=goto_explore)
+def _eval_job(args: tuple[Path, int, int, int | None, float, dict[str, Any]]) -> dict[str, Any]:
+    path, trials, seed, max_steps, threshold, goto = args
+    return evaluate_run(path, trials, seed, max_steps, threshold, goto=goto)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -458,8 +467,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     grids = {load_run(p).header["agent"]["config"]["grid"] for p in args.runs}  # bad input before any trial
     if len(grids) > 1:
         raise CliError(f"cannot average runs of different grids: {sorted(grids)}; evaluate them one by one")
-    explore = False if args.goto_exact else None
-    jobs = [(p, args.trials, args.seed, args.max_steps, args.threshold, explore) for p in args.runs]
+    goto = {**({"goto_explore": False} if args.goto_exact else {}), **({"goto_widen": True} if args.goto_widen else {})}
+    jobs = [(p, args.trials, args.seed, args.max_steps, args.threshold, goto) for p in args.runs]
     if args.jobs > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
             results = list(pool.map(_eval_job, jobs))
@@ -494,6 +503,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=int, default=1, help="runs evaluated in parallel (at most 2 on this machine)")
     p.add_argument("--goto-exact", action="store_true",
                    help="go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)")
+    p.add_argument("--goto-widen", action="store_true",
+                   help="G1: each failed go-to attempt at s->g doubles that attempt's search radius (goto_widen=True)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

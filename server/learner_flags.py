@@ -15,7 +15,7 @@ from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
 
 DEFAULT_LEARNER = "thesis"  # what `curiosom run` and `curiosom train` use without --learner
-_FLAGS = ("edge_postures", "edge_threshold", "edge_use", "sa_mass", "decay_start", "ts_init", "fail_value")
+_FLAGS = ("edge_postures", "edge_threshold", "edge_use", "sa_mass", "decay_start", "ts_init", "fail_value", "goto_widen")
 
 
 def _threshold(text: str) -> float:
@@ -47,6 +47,8 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--ts-init", choices=list(TS_INITS), default=None, help="L6: T(s_g) initiation")
     g.add_argument("--fail-value", choices=list(FAIL_VALUES), default=None,
                    help="L6: 'stay' keeps gamma V(s_i) for a failure in Q")
+    g.add_argument("--goto-widen", action="store_true", default=None,
+                   help="G1: a failed go-to attempt doubles the search radius of its retry")
 
 
 def add_tilt_axes_argument(p: argparse.ArgumentParser) -> None:

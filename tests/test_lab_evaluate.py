@@ -168,7 +168,7 @@ def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkey
         return res
 
     monkeypatch.setattr(Agent, "step", spy)
-    exact = ev.evaluate_run(bioloid_run, trials=1, seed=4, max_steps=3, goto_explore=False)
+    exact = ev.evaluate_run(bioloid_run, trials=1, seed=4, max_steps=3, goto={"goto_explore": False})
     noisy = ev.evaluate_run(bioloid_run, trials=1, seed=4, max_steps=3)
     assert exact["goto_explore"] is False and noisy["goto_explore"] is True
     assert sent[False] and all(np.array_equal(x, node) for x, node in sent[False])
