@@ -176,3 +176,9 @@ def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkey
     p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "2", "--goto-exact", "--json")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["goto_explore"] is False
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "2", "--goto-widen", "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert d["goto_widen"] is True and d["goto_explore"] is True
+    with pytest.raises(ev.CliError, match="not a go-to setting: lam"):
+        ev.evaluate_run(bioloid_run, trials=1, goto={"lam": 0.5})

@@ -122,6 +122,41 @@ def test_edge_use_needs_edge_postures():
         AgentConfig(edge_postures=True, edge_use="learn")
 
 
+class _UnitRng:
+    """u = 1 and n = (1, ..., 1): GetTarget's offset from x_g is then exactly its radius."""
+
+    def random(self):
+        return 1.0
+
+    def standard_normal(self, n):
+        return np.ones(n)
+
+    def integers(self, n):
+        return 0
+
+
+@pytest.mark.parametrize("widen, radii", [(True, [0.25, 0.5, 1.0, 1.0]), (False, [0.25] * 4)])
+def test_goto_widen_doubles_the_radius_of_each_retry(widen, radii):
+    cfg = AgentConfig(dim_x=3, goto_widen=widen)
+    a = agent_at(cfg, 12)
+    a.som.x[:], a.som.m[:] = 0.0, 3.0  # radius 1 / (1 + 3) = 0.25 everywhere
+    a.rng = _UnitRng()  # type: ignore[assignment]
+    a.start_goto(14, max_steps=10)
+    a.pending = None
+    seen, goals = [], set()
+    for _ in range(4):
+        res = a.step(np.zeros(3), a.space.g[12])  # the body never leaves 12: every attempt fails
+        assert res.mode == "goto"
+        goals.add(res.next_goal)
+        seen.append(float(res.x_target[0]))
+    assert len(goals) == 1  # the same transition is retried (go-to does not learn)
+    assert seen == pytest.approx(radii)
+    a.stop_goto()
+    a.start_goto(14, max_steps=10)
+    a.pending = None
+    assert a.step(np.zeros(3), a.space.g[12]).x_target[0] == pytest.approx(0.25)  # a new go-to starts afresh
+
+
 # -- L2: per-state-action mass --------------------------------------------------------------
 def test_failure_decays_only_the_failed_state_actions_share():
     sp = make_space("5x5", 1)
