@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from brain.hypersom import NORMS, HyperSOM
+from brain.hypersom import NORMS, HyperSOM, search_radius
 from brain.metrics import M_PRIME, failure_histogram, failure_probability
 from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
@@ -134,9 +134,7 @@ class EdgePostures:
         """GetTarget (Algorithm 3) around x_{i->g} with the edge's own search radius."""
         if not explore:
             return np.clip(self.x[e], -1.0, 1.0)
-        r = 1.0 / (1.0 + self.m[e])
-        if widen != 1.0:
-            r = min(1.0, widen * r)  # G1: a widened go-to retry, never beyond an empty node's radius
+        r = search_radius(self.m[e], widen)
         u = rng.random()
         dx = rng.standard_normal(self.x.shape[1])
         return np.clip(self.x[e] + r * u * dx, -1.0, 1.0)

@@ -16,6 +16,13 @@ from brain.states import StateSpace
 NORMS = ("euclidean", "max", "l1")
 
 
+def search_radius(m: float, widen: float = 1.0) -> float:
+    """Eq 2.14, r = 1 / (1 + m). G1 (a widened go-to retry) multiplies it, capped at 1, the
+    radius of a node without mass."""
+    r = 1.0 / (1.0 + m)
+    return r if widen == 1.0 else min(1.0, widen * r)
+
+
 class HyperSOM:
     """Nodes of the hyperSOM over a state space, with direct coordinates of dimension ``dim_x``."""
 
@@ -162,9 +169,7 @@ class HyperSOM:
         x = self.x[i]
         if not explore:
             return np.clip(x, -1.0, 1.0)
-        r = 1.0 / (1.0 + self.m[i])  # eq 2.14
-        if widen != 1.0:
-            r = min(1.0, widen * r)
+        r = search_radius(self.m[i], widen)  # eq 2.14
         u = rng.random()
         dx = rng.standard_normal(self.dim_x)
         return np.clip(x + r * u * dx, -1.0, 1.0)
