@@ -214,7 +214,8 @@ class Agent:
             success = s_c == goal
             if attempt_mode == "goto" and not success and kind != "settle" and self.goto_state is not None:
                 fails = self.goto_state.setdefault("_fails", {})  # a checkpoint from before G1 has none
-                fails[f"{prev}>{goal}"] = fails.get(f"{prev}>{goal}", 0) + 1
+                key = f"{prev}>{goal}"  # a string: the go-to state is saved as JSON
+                fails[key] = fails.get(key, 0) + 1
         else:
             attempt_mode = "learn"
         if kind == "settle":

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from brain import Agent, AgentConfig
+from brain.learner import PRESETS
 from server.cli import CliError
 
 BRAIN_CASES = [
@@ -84,12 +85,11 @@ def _table(rows: list[dict[str, Any]], cols: list[tuple[str, str, str]]) -> str:
 
 def _brain_cmd(args: argparse.Namespace) -> int:
     from tqdm import tqdm
-    from brain.learner import PRESETS
 
     if args.all_options and args.learner:
         raise CliError("--all-options and --learner are two different option sets: give one")
     opts = ALL_OPTIONS if args.all_options else (dict(PRESETS[args.learner]) if args.learner else None)
-    small_only = args.all_options or args.learner == "extended"  # their target is up to N = 100
+    small_only = args.all_options or args.learner not in (None, "thesis")  # their target is up to N = 100
     cases = [c for c in BRAIN_CASES if not small_only or c[0] in ("5x5", "13x3s", "5x5x3", "7x7")]
     rows = [bench_brain_case(g, ra, seconds=args.seconds, options=opts)
             for g, ra in tqdm(cases, desc="bench brain", unit="grid", disable=args.json)]
@@ -114,7 +114,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--seconds", type=float, default=2.0, help="timed seconds per grid")
     b.add_argument("--all-options", action="store_true",
                    help="every learner option on (issue 12), on the grids with N <= 100")
-    b.add_argument("--learner", choices=("thesis", "extended"), default=None,
+    b.add_argument("--learner", choices=sorted(PRESETS), default=None,
                    help="a learner preset (brain/learner.py); the default is the thesis's brain")
     b.set_defaults(func=_brain_cmd)
     try:
