@@ -191,6 +191,14 @@ class Session:
 
 # ----------------------------------------------------------------------------- loading
 GOTO_OVERRIDES = ("goto_explore", "goto_widen")  # AgentConfig fields that only go-to reads
+# The names of go-to settings an evaluation may use instead of the brain's own: `curiosom
+# evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
+GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True)}
+
+
+def goto_overrides(names: list[str]) -> dict[str, Any]:
+    """["exact", "widen"] -> {"goto_explore": False, "goto_widen": True}."""
+    return dict(GOTO_FLAGS[n] for n in names)
 
 
 @dataclass
@@ -467,7 +475,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     grids = {load_run(p).header["agent"]["config"]["grid"] for p in args.runs}  # bad input before any trial
     if len(grids) > 1:
         raise CliError(f"cannot average runs of different grids: {sorted(grids)}; evaluate them one by one")
-    goto = {**({"goto_explore": False} if args.goto_exact else {}), **({"goto_widen": True} if args.goto_widen else {})}
+    goto = goto_overrides([n for n in GOTO_FLAGS if getattr(args, f"goto_{n}")])
     jobs = [(p, args.trials, args.seed, args.max_steps, args.threshold, goto) for p in args.runs]
     if args.jobs > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:

@@ -6,6 +6,11 @@ parser knows, so options added later need no change here), or of ``curiosom maze
 ``curiosom manifold`` for the unit experiments, and may continue the final brain of another
 setting of the same seed (Experiment 3's PT).
 
+A setting may also train nothing and *evaluate* another setting's brains (``evaluate = "NAME"``):
+its cell takes that setting's kept checkpoints of the same seed and runs the go-to tests again,
+with its own trials and go-to settings (``eval_goto``). The two settings' numbers are then paired
+by seed (the same brain, the same trial seeds), and the report compares them with a paired test.
+
 A cell is one (setting, seed). It runs in its own process (a forked child on this machine, a
 Ray task on a cluster) in a private temporary directory: ``curiosom train`` with the setting's
 options and ``--keep-checkpoints`` at the evaluation points, then the go-to tests of
@@ -55,7 +60,10 @@ CELLS_DIR = "cells"
 COMMANDS = ("train", "maze", "manifold")
 # Keys of a setting that are not options of its command.
 RESERVED = {"name", "command", "iterations", "eval_at", "trials", "trials_intermediate", "continue",
-            "regain", "note", "compare", "eval_max_steps"}
+            "regain", "note", "compare", "eval_max_steps", "evaluate", "eval_goto"}
+# Keys an evaluate-only setting may hold (it trains nothing, so no train options).
+EVALUATE_KEYS = {"name", "evaluate", "eval_at", "trials", "trials_intermediate", "eval_max_steps", "eval_goto",
+                 "note"}
 # Options the runner sets itself for every cell.
 RUNNER_OWNED = {"out", "seed", "iterations", "brain", "json", "no-progress", "keep-checkpoints", "fast"}
 DEFAULT_OPTIONS = {"train": {"no-plots": True}, "maze": {}, "manifold": {}}
@@ -79,6 +87,8 @@ class Setting:
     note: str = ""
     compare: list[str] = field(default_factory=list)
     eval_max_steps: int | None = None  # step limit of one go-to in the evaluation (None: the brain's)
+    evaluate_from: str | None = None  # train nothing: evaluate this setting's brains
+    eval_goto: list[str] = field(default_factory=list)  # go-to settings of the evaluation (GOTO_FLAGS)
 
     def argv(self) -> list[str]:
         """The command-line options of the setting (without the runner's own)."""
@@ -102,7 +112,9 @@ class Setting:
                 "iterations": self.iterations, "eval_at": self.eval_at, "trials": self.trials,
                 "trials_intermediate": self.trials_intermediate, "continue": self.continue_from,
                 "regain": self.regain, "note": self.note, "compare": self.compare,
-                "eval_max_steps": self.eval_max_steps}
+                "eval_max_steps": self.eval_max_steps,
+                **({"evaluate": self.evaluate_from} if self.evaluate_from else {}),
+                **({"eval_goto": self.eval_goto} if self.eval_goto else {})}
 
 
 @dataclass
@@ -180,7 +192,7 @@ def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "exper
     if not isinstance(raw, list) or not raw:
         raise CliError(f"{where}: no [[setting]] tables")
     seeds = parse_seeds(data.get("seeds", "0-9"))
-    defaults = {k: data[k] for k in RESERVED - {"name", "note", "continue"} if k in data}
+    defaults = {k: data[k] for k in RESERVED - {"name", "note", "continue", "evaluate"} if k in data}
     settings: list[Setting] = []
     for i, s in enumerate(raw):
         if not isinstance(s, dict) or not isinstance(s.get("name"), str) or not s["name"]:
@@ -191,6 +203,10 @@ def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "exper
             raise CliError(f"{where}: setting name {name!r} may only hold letters, digits and _.+=-")
         if any(x.name == name for x in settings):
             raise CliError(f"{where}: two settings are named {name!r}")
+        goto = _eval_goto(merged.get("eval_goto", []), f"{where}: setting {name}")
+        if s.get("evaluate") is not None:
+            settings.append(_evaluate_setting(s, merged, settings, goto, where))
+            continue
         command = merged.get("command", "train")
         if command not in COMMANDS:
             raise CliError(f"{where}: setting {name}: command must be one of {', '.join(COMMANDS)}, got {command!r}")
@@ -220,13 +236,50 @@ def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "exper
                                               f"{where}: setting {name}: trials_intermediate"),
             continue_from=cont, regain=list(regain), note=str(merged.get("note", "")), compare=list(compare),
             eval_max_steps=(None if merged.get("eval_max_steps") is None else _positive_int(
-                merged["eval_max_steps"], f"{where}: setting {name}: eval_max_steps"))))
+                merged["eval_max_steps"], f"{where}: setting {name}: eval_max_steps")), eval_goto=goto))
     exp = Experiment(name=str(data.get("name", default_name)), title=str(data.get("title", "")),
                      section=str(data.get("section", "")), description=str(data.get("description", "")),
                      seeds=seeds, settings=settings, source=source)
     for s in exp.settings:
         check_options(s, where)
     return exp
+
+
+def _eval_goto(value: Any, what: str) -> list[str]:
+    from lab.evaluate import GOTO_FLAGS
+
+    if not isinstance(value, list) or any(v not in GOTO_FLAGS for v in value):
+        raise CliError(f"{what}: eval_goto must be a list of {', '.join(repr(k) for k in GOTO_FLAGS)}, got {value!r}")
+    return sorted(set(value))
+
+
+def _evaluate_setting(s: dict[str, Any], merged: dict[str, Any], before: list[Setting], goto: list[str],
+                      where: str) -> Setting:
+    """A setting that trains nothing and evaluates the brains of a train setting defined before it."""
+    name, src_name = s["name"], s["evaluate"]
+    src = next((x for x in before if x.name == src_name), None)
+    if src is None:
+        raise CliError(f"{where}: setting {name} evaluates {src_name!r}, which is not a setting defined before it")
+    if src.command != "train" or src.evaluate_from:
+        raise CliError(f"{where}: setting {name} evaluates {src_name!r}, which trains no brains")
+    extra = sorted(set(s) - EVALUATE_KEYS)
+    if extra:
+        raise CliError(f"{where}: setting {name} evaluates {src_name}'s brains and so takes no "
+                       f"{', '.join(extra)} (only {', '.join(sorted(EVALUATE_KEYS - {'name', 'evaluate'}))})")
+    eval_at = s.get("eval_at", src.eval_at)
+    if (not isinstance(eval_at, list) or not eval_at
+            or any(isinstance(p, bool) or p not in src.eval_at for p in eval_at)):
+        raise CliError(f"{where}: setting {name}: eval_at must be a list of {src_name}'s evaluation points "
+                       f"{src.eval_at}, got {eval_at!r}")
+    return Setting(
+        name=name, options={}, iterations=src.iterations, eval_at=sorted(set(eval_at)),
+        trials=_positive_int(merged.get("trials", DEFAULT_TRIALS), f"{where}: setting {name}: trials"),
+        trials_intermediate=_positive_int(merged.get("trials_intermediate", DEFAULT_TRIALS_INTERMEDIATE),
+                                          f"{where}: setting {name}: trials_intermediate"),
+        continue_from=src.continue_from, note=str(merged.get("note", "")),
+        eval_max_steps=(None if merged.get("eval_max_steps") is None else _positive_int(
+            merged["eval_max_steps"], f"{where}: setting {name}: eval_max_steps")),
+        evaluate_from=src_name, eval_goto=goto)
 
 
 def check_options(s: Setting, where: str) -> argparse.Namespace:
@@ -252,7 +305,7 @@ def check_bodies(exp: Experiment) -> None:
     from lab.train import build_agent, make_robot, one_line
 
     for s in exp.settings:
-        if s.command != "train" or s.continue_from:
+        if s.command != "train" or s.continue_from or s.evaluate_from:
             continue
         args = check_options(s, Path(exp.source).name)
         try:
@@ -288,10 +341,24 @@ def cell_dir(out: Path, setting: str, seed: int) -> Path:
 
 def cell_task(exp: Experiment, s: Setting, seed: int) -> dict[str, Any]:
     """What a cell runs. ``work`` identifies its numbers: the same work gives the same files."""
+    from lab.evaluate import goto_overrides
+
+    trials = {str(p): s.trials_at(p) for p in s.eval_at}
+    if s.evaluate_from:
+        src = cell_task(exp, exp.setting(s.evaluate_from), seed)
+        work: dict[str, Any] = {"evaluate": src["work"], "eval_at": s.eval_at, "trials": trials,
+                                "max_steps": s.eval_max_steps, "goto": s.eval_goto}
+        return {"experiment": exp.name, "setting": s.name, "seed": seed, "continue": None,
+                "evaluate": s.evaluate_from, "work": work, "command": "train", "argv": [], "iterations": s.iterations,
+                "eval_at": s.eval_at, "trials": trials, "max_steps": s.eval_max_steps,
+                "goto": goto_overrides(s.eval_goto)}
     work = {"command": s.command, "argv": s.argv(), "seed": seed, "iterations": s.iterations, "eval_at": s.eval_at,
-            "trials": {str(p): s.trials_at(p) for p in s.eval_at}, "max_steps": s.eval_max_steps,
+            "trials": trials, "max_steps": s.eval_max_steps,
             "parent": cell_task(exp, exp.setting(s.continue_from), seed)["work"] if s.continue_from else None}
+    if s.eval_goto:  # only then: the work of every cell written before eval_goto existed is unchanged
+        work["goto"] = s.eval_goto
     return {"experiment": exp.name, "setting": s.name, "seed": seed, "continue": s.continue_from, "work": work,
+            "goto": goto_overrides(s.eval_goto),
             **{k: work[k] for k in ("command", "argv", "iterations", "eval_at", "trials", "max_steps")}}
 
 
@@ -332,8 +399,11 @@ def _run_command(argv: list[str]) -> tuple[int, str]:
     return rc, out.getvalue()
 
 
-def run_cell(task: dict[str, Any], parent_brain: bytes | None = None) -> dict[str, Any]:
+def run_cell(task: dict[str, Any], parent_brain: Any = None) -> dict[str, Any]:
     """Run one cell in a private temporary directory; return its result and files (as bytes).
+
+    ``parent_brain``: the brain.npz bytes a continuing cell starts from, or for an evaluate-only
+    cell the evaluated cell's inputs (``evaluate_inputs``).
 
     Never raises: a failure is a result with status "failed" and the error on one line.
     """
@@ -348,7 +418,9 @@ def run_cell(task: dict[str, Any], parent_brain: bytes | None = None) -> dict[st
         run = tmp / "run"
         try:
             with _StepTimer() as timer:
-                if task["command"] == "train":
+                if task.get("evaluate"):
+                    _evaluate_cell(task, parent_brain, run, result, timer)
+                elif task["command"] == "train":
                     _train_cell(task, parent_brain, tmp, run, result, timer)
                 else:
                     rc, out = _run_command([task["command"], *task["argv"], "--seed", str(task["seed"]),
@@ -374,8 +446,7 @@ def run_cell(task: dict[str, Any], parent_brain: bytes | None = None) -> dict[st
 
 def _train_cell(task: dict[str, Any], parent_brain: bytes | None, tmp: Path, run: Path,
                 result: dict[str, Any], timer: _StepTimer) -> None:
-    from lab.evaluate import evaluate_run
-    from lab.train import CONFIG_NAME, METRICS_NAME, kept_checkpoint
+    from lab.train import CONFIG_NAME, METRICS_NAME
 
     argv = ["train", *task["argv"], "--out", str(run), "--seed", str(task["seed"]),
             "--iterations", str(task["iterations"]), "--fast", "--no-progress", "--json",
@@ -408,19 +479,64 @@ def _train_cell(task: dict[str, Any], parent_brain: bytes | None, tmp: Path, run
     start = result["start_iteration"]
     by_done = {r["iteration"] - start: r for r in rows}
     result["p_fail_hist"] = {str(p): by_done[p]["p_fail_hist"] for p in task["eval_at"] if p in by_done}
-    evals: dict[str, Any] = {}
     t1 = time.perf_counter()
+    result["evals"] = _evaluate_points(task, run, config, timer)
+    result["times"] = {"train_s": train_s, "train_mj_step_s": train_mj, "eval_s": time.perf_counter() - t1}
+
+
+def _evaluate_points(task: dict[str, Any], run: Path, config: dict[str, Any], timer: _StepTimer) -> dict[str, Any]:
+    """The go-to tests of every kept checkpoint of ``run``; writes run/eval-P.json."""
+    from lab.evaluate import evaluate_run
+    from lab.train import kept_checkpoint
+
+    evals: dict[str, Any] = {}
     for p in task["eval_at"]:
         te, me = time.perf_counter(), timer.seconds
         r = evaluate_run(kept_checkpoint(run, p), trials=int(task["trials"][str(p)]), seed=task["seed"],
-                         max_steps=task.get("max_steps"), config=config)
+                         max_steps=task.get("max_steps"), config=config, goto=task.get("goto") or None)
         (run / f"eval-{p}.json").write_text(json.dumps(r["records"], separators=(",", ":")))
         moves = sum(int(x.get("moves", 0)) + sum(int(leg.get("moves", 0)) for leg in x.get("legs", []))
                     for x in r["records"])
         evals[str(p)] = {**{k: v for k, v in r.items() if k not in ("records", "run")}, "moves": moves,
                          "seconds": time.perf_counter() - te, "mj_step_s": timer.seconds - me}
+    return evals
+
+
+# What an evaluate-only cell copies from the cell it evaluates: the learning, which it shares.
+SHARED_RESULT = ("summary", "curve", "n_states", "n_sa", "start_iteration", "divergences", "p_fail_hist")
+
+
+def evaluate_inputs(src: Path, eval_at: list[int]) -> dict[str, Any]:
+    """What an evaluate-only cell needs of the cell it evaluates (read on the driver)."""
+    from lab.train import CONFIG_NAME, kept_checkpoint
+
+    res = json.loads((src / CELL_NAME).read_text())
+    files = {str(kept_checkpoint(Path(), p)): kept_checkpoint(src, p).read_bytes() for p in eval_at}
+    files[CONFIG_NAME] = (src / CONFIG_NAME).read_bytes()
+    return {"files": files, "result": {k: res[k] for k in SHARED_RESULT if k in res},
+            "from": {"setting": res["setting"], "seed": res["seed"]}}
+
+
+def _evaluate_cell(task: dict[str, Any], inputs: dict[str, Any] | None, run: Path, result: dict[str, Any],
+                   timer: _StepTimer) -> None:
+    from lab.train import CONFIG_NAME
+
+    if inputs is None:
+        raise RuntimeError(f"setting {task['setting']} evaluates {task['evaluate']}, whose brains are missing")
+    src = run.parent / "evaluated"
+    for rel, data in inputs["files"].items():
+        (src / rel).parent.mkdir(parents=True, exist_ok=True)
+        (src / rel).write_bytes(data)
+    run.mkdir(parents=True)
+    result.update(inputs["result"])
+    result["evaluated"] = inputs["from"]
+    t1 = time.perf_counter()
+    config = json.loads((src / CONFIG_NAME).read_text())
+    evals = _evaluate_points(task, src, config, timer)
+    for p in task["eval_at"]:  # only the evaluations are this cell's own files
+        (src / f"eval-{p}.json").replace(run / f"eval-{p}.json")
     result["evals"] = evals
-    result["times"] = {"train_s": train_s, "train_mj_step_s": train_mj, "eval_s": time.perf_counter() - t1}
+    result["times"] = {"train_s": 0.0, "train_mj_step_s": 0.0, "eval_s": time.perf_counter() - t1}
 
 
 # ----------------------------------------------------------------------------- the runner
@@ -687,7 +803,7 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
             reused += 1
     run_info["cells_reused"] = reused
     be: Any = RayBackend(jobs, ray_address) if backend == "ray" else LocalBackend(jobs)
-    total_its = sum(c.setting.iterations for c in todo)
+    total_its = sum(_trained(c) for c in todo)
     bar = tqdm(total=len(todo), unit="cell", desc=exp.name, disable=not progress, dynamic_ncols=True,
                mininterval=1.0, file=sys.stderr)
     t0 = time.perf_counter()
@@ -698,9 +814,10 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
 
     def parent_state(c: Cell) -> str:
         """ "ok" (may start), "wait" (parent pending or running) or "failed" (parent failed in this run)."""
-        if not c.setting.continue_from:
+        dep = c.setting.evaluate_from or c.setting.continue_from
+        if not dep:
             return "ok"
-        pk = (c.setting.continue_from, c.seed)
+        pk = (dep, c.seed)
         if pk in blocked:
             return "failed"
         if any(x.key == pk for x in pending) or any(x.key == pk for x in be.cells()):
@@ -715,17 +832,21 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
                     break
                 st = parent_state(c)
                 if st == "ok":
-                    brain = None
-                    if c.setting.continue_from:
+                    brain: Any = None
+                    if c.setting.evaluate_from:
+                        brain = evaluate_inputs(cell_dir(out, c.setting.evaluate_from, c.seed), c.setting.eval_at)
+                    elif c.setting.continue_from:
                         brain = (cell_dir(out, c.setting.continue_from, c.seed) / "brain.npz").read_bytes()
                     be.submit(c, cell_task(exp, c.setting, c.seed), brain)
                     pending.remove(c)
                 elif st == "failed":
                     pending.remove(c)
                     blocked.add(c.key)
+                    how = (f"evaluates {c.setting.evaluate_from}" if c.setting.evaluate_from
+                           else f"continues {c.setting.continue_from}")
                     res = store_cell(out, {"result": {"setting": c.setting.name, "seed": c.seed, "status": "skipped",
-                                                      "error": f"continues {c.setting.continue_from} seed {c.seed}, "
-                                                               "which failed", "times": {}}, "files": {}})
+                                                      "error": f"{how} seed {c.seed}, which failed", "times": {}},
+                                           "files": {}})
                     failed.append(f"{c.setting.name} seed {c.seed}")
                     bar.update(1)
                     bar.write(_cell_line(res), file=stream)
@@ -734,7 +855,7 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
                 if res["status"] != "ok":
                     failed.append(f"{c.setting.name} seed {c.seed}")
                     blocked.add(c.key)
-                its_done += c.setting.iterations
+                its_done += _trained(c)
                 el = time.perf_counter() - t0
                 bar.set_postfix_str(f"{its_done / el:.0f} it/s" if el > 0 else "", refresh=False)
                 bar.update(1)
@@ -755,6 +876,11 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
     run_info.update(wall_s=wall, iterations=total_its, failed=failed, finished=time.time())
     (out / SPEC_NAME).write_text(json.dumps(stored, indent=1))
     return {"wall_s": wall, "cells": len(todo), "failed": failed}
+
+
+def _trained(c: Cell) -> int:
+    """Iterations a cell trains (none for an evaluate-only cell)."""
+    return 0 if c.setting.evaluate_from else c.setting.iterations
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from lab.evaluate import ROWS, SYMBOL, table_cells
-from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, effect_words, mann_whitney
+from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, effect_words, mann_whitney, wilcoxon
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
 STATE_POINTS = (100, 500, 1000, 2000)
@@ -49,6 +49,16 @@ class SettingData:
 
     def start(self) -> int:
         return int(self.cells[0].get("start_iteration", 0)) if self.cells else 0
+
+    @property
+    def evaluates(self) -> str | None:
+        """The setting whose brains this one evaluates (it trains nothing), or None."""
+        return self.spec.get("evaluate")
+
+    @property
+    def brains(self) -> str:
+        """The setting that trained this setting's brains: two settings with the same are paired by seed."""
+        return self.evaluates or self.spec["name"]
 
 
 def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[SettingData]]:
@@ -142,11 +152,34 @@ def compare(a: list[float | None], b: list[float | None]) -> dict[str, Any]:
             "u": mw["u"], "p": mw["p"], "method": mw["method"], "cliffs_delta": delta, "effect": effect_words(delta)}
 
 
+def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str, Any]:
+    """Two evaluations of the same brains: seed by seed, with the signed-rank test."""
+    by_b = {c["seed"]: c for c in b.cells}
+    seeds = [c["seed"] for c in a.cells if c["seed"] in by_b]
+    by_a = {c["seed"]: c for c in a.cells}
+    xa = [mean_goto(by_a[s], pa) for s in seeds]
+    xb = [mean_goto(by_b[s], pb) for s in seeds]
+    w = wilcoxon(xa, xb)
+    ka = [v for v, u in zip(xa, xb) if v is not None and u is not None]
+    kb = [u for v, u in zip(xa, xb) if v is not None and u is not None]
+    return {"n": [len(ka), len(kb)], "median": [float(np.median(ka)) if ka else None, float(np.median(kb)) if kb else None],
+            "mean": [float(np.mean(ka)) if ka else None, float(np.mean(kb)) if kb else None],
+            "u": w["w"], "p": w["p"], "method": f"paired, {w['method']}", "cliffs_delta": w["r"],
+            "effect": effect_words(w["r"]), "paired": True, "up": w["up"], "down": w["down"], "zeros": w["zeros"],
+            "seeds": seeds}
+
+
 def comparisons(settings: list[SettingData]) -> list[dict[str, Any]]:
     out = []
     train = [s for s in settings if s.is_train and s.cells]
     for i, a in enumerate(train):
         for b in train[i + 1:]:
+            if a.brains == b.brains:  # the same brains evaluated two ways: only the go-to differs
+                pa, pb = a.spec["eval_at"][-1], b.spec["eval_at"][-1]
+                out.append({"a": a.name, "b": b.name, "metric": f"mean go-to success at {_label(a, pa)}, paired by seed"
+                            if pa == pb else f"mean go-to success (at {_label(a, pa)} / {_label(b, pb)}), paired by seed",
+                            **compare_paired(a, b, pa, pb)})
+                continue
             fresh = not a.spec.get("continue") and not b.spec.get("continue")
             metrics: list[tuple[str, list, list]] = []
             if fresh:
@@ -192,11 +225,18 @@ def verdict(c: dict[str, Any]) -> str:
     if c["p"] is None:
         return "no data"
     if c["p"] >= ALPHA:
-        floor = smallest_p(*c["n"])
-        extra = (f" (with {c['n'][0]} and {c['n'][1]} seeds no outcome could give p below {floor:.2f})"
-                 if floor >= ALPHA else "")
+        if c.get("paired"):
+            floor = min(1.0, 2.0 / 2 ** c["n"][0])
+            extra = (f" ({c['up']} up, {c['down']} down, {c['zeros']} tied"
+                     + (f"; with {c['n'][0]} pairs no outcome could give p below {floor:.2f})" if floor >= ALPHA else ")"))
+        else:
+            floor = smallest_p(*c["n"])
+            extra = (f" (with {c['n'][0]} and {c['n'][1]} seeds no outcome could give p below {floor:.2f})"
+                     if floor >= ALPHA else "")
         return f"the seeds do not separate {c['a']} and {c['b']}{extra}"
     hi = c["a"] if (c["cliffs_delta"] or 0) > 0 else c["b"]
+    if c.get("paired"):
+        return f"{hi} higher ({c['effect']} effect; {max(c['up'], c['down'])} of {c['n'][0]} seeds, {c['zeros']} tied)"
     return f"{hi} higher ({c['effect']} effect)"
 
 
@@ -211,7 +251,7 @@ def _plt() -> Any:
 
 
 def plot_curves(settings: list[SettingData], path: Path) -> bool:
-    train = [s for s in settings if s.is_train and s.cells]
+    train = [s for s in settings if s.is_train and s.cells and not s.evaluates]  # evaluate-only: the same curves
     if not train:
         return False
     plt = _plt()
@@ -245,7 +285,7 @@ def plot_curves(settings: list[SettingData], path: Path) -> bool:
 
 def plot_p_fail(settings: list[SettingData], path: Path) -> bool:
     """Thesis Figure 5.5: the distribution of failure probabilities at the evaluation points."""
-    train = [s for s in settings if s.is_train and s.cells]
+    train = [s for s in settings if s.is_train and s.cells and not s.evaluates]
     if not train:
         return False
     plt = _plt()
@@ -339,15 +379,19 @@ def eval_design(settings: list[SettingData]) -> list[str]:
         pts = sd.spec["eval_at"]
         tr = ", ".join(f"{p}: {sd.spec['trials'] if p == pts[-1] else min(sd.spec['trials'], sd.spec['trials_intermediate'])}"
                        for p in pts)
-        rows.append([sd.name, f"{sd.spec['iterations']:,}" + (f" (continues {sd.spec['continue']})" if sd.spec.get("continue") else ""),
-                     tr, str(sd.spec.get("eval_max_steps") or "the brain's (30)"), sd.spec.get("note", "")])
+        trained = (f"none: {sd.evaluates}'s brains" if sd.evaluates else f"{sd.spec['iterations']:,}"
+                   + (f" (continues {sd.spec['continue']})" if sd.spec.get("continue") else ""))
+        rows.append([sd.name, trained, tr, str(sd.spec.get("eval_max_steps") or "the brain's (30)"),
+                     ", ".join(sd.spec.get("eval_goto", [])) or "the brain's", sd.spec.get("note", "")])
     if not rows:
         return []
     return ["## Settings and evaluation design", "",
             "Go-to trials per test and seed at each evaluation point (iterations of the setting's own run). "
             "The brain is frozen and every trial starts from a reset body on its back (docs/training.md); "
-            "fewer trials at the earlier points, so their intervals are wider.", "",
-            *_md_table(["setting", "iterations", "trials at point", "go-to step limit", "note"], rows), ""]
+            "fewer trials at the earlier points, so their intervals are wider. A setting that trains none "
+            "evaluates another setting's brains (the same checkpoints and trial seeds), with the go-to settings "
+            "named (`curiosom evaluate --goto-NAME`).", "",
+            *_md_table(["setting", "iterations", "trials at point", "go-to step limit", "go-to", "note"], rows), ""]
 
 
 def timing(settings: list[SettingData]) -> list[str]:
@@ -361,8 +405,9 @@ def timing(settings: list[SettingData]) -> list[str]:
         ev = np.mean([x.get("eval_s", 0.0) for x in t])
         mj = np.sum([x.get("mj_step_s", 0.0) for x in t]) / max(1e-9, np.sum([x.get("cell_s", 0.0) for x in t]))
         moves = np.mean([sum(e.get("moves", 0) for e in (c.get("evals") or {}).values()) for c in sd.cells])
+        its = "0" if sd.evaluates else f"{sd.spec['iterations']:,}" if sd.is_train else "–"
         rows.append([sd.name, fmt(cell_s, 1), fmt(tr, 1), fmt(ev, 1), f"{100 * mj:.0f} %",
-                     f"{sd.spec['iterations']:,}" if sd.is_train else "–", f"{moves:,.0f}" if sd.is_train else "–"])
+                     its, f"{moves:,.0f}" if sd.is_train else "–"])
     return ["## Where the time goes", "",
             "Per cell, mean over the finished cells (seconds of wall time in the cell's process; "
             "mj_step share measured by timing every `mujoco.mj_step` call). A training iteration and "
@@ -372,7 +417,7 @@ def timing(settings: list[SettingData]) -> list[str]:
 
 
 def states_section(settings: list[SettingData], rows_data: dict[str, Any], results: dict[str, Any]) -> list[str]:
-    train = [s for s in settings if s.is_train and s.cells]
+    train = [s for s in settings if s.is_train and s.cells and not s.evaluates]  # evaluate-only: the same learning
     if not train:
         return []
     lines = ["## States visited", "",
@@ -547,10 +592,16 @@ def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
         return []
     rows = [[c["a"], c["b"], c["metric"], f"{fmt(c['mean'][0])} / {fmt(c['mean'][1])}",
              f"{fmt_p(c['p'])} ({c['method']})", fmt(c["cliffs_delta"]), verdict(c)] for c in comps]
+    paired = any(c.get("paired") for c in comps)
     return ["## Comparisons between settings", "",
             f"Two-sided Mann–Whitney U test over seeds (exact when n₁·n₂ ≤ 400, ties by mid-ranks), effect size "
             f"Cliff's δ = P(a > b) − P(a < b). “The seeds do not separate” means p ≥ {ALPHA}: with this many "
             "seeds the difference cannot be told from chance; it is not evidence that the settings are equal.", "",
+            *([("Rows “paired by seed” compare two evaluations of the same brains (one setting evaluates the "
+                "other's, or both evaluate a third's): there the test is the two-sided Wilcoxon signed-rank test "
+                "of the seeds' differences (exact, zero differences dropped, ties by mid-ranks), and the effect "
+                "size in the δ column is the matched-pairs rank-biserial correlation r = (W₊ − W₋)/(W₊ + W₋)."), ""]
+              if paired else []),
             *_md_table(["a", "b", "measure", "mean a / b", "p", "Cliff's δ", "reading"], rows), ""]
 
 
@@ -696,7 +747,9 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
             lines.append("")
         comps = comparisons(settings)
         if comps:
-            lines += ["Comparisons (two-sided Mann–Whitney U over seeds, Cliff's δ):", ""]
+            lines += ["Comparisons (two-sided Mann–Whitney U over seeds, Cliff's δ"
+                      + ("; rows paired by seed: Wilcoxon signed-rank, rank-biserial r in place of δ" if any(
+                          c.get("paired") for c in comps) else "") + "):", ""]
             for c in comps:
                 lines.append(f"- {c['a']} vs {c['b']}, {c['metric']}: {fmt(c['mean'][0])} vs {fmt(c['mean'][1])}, "
                              f"p = {fmt_p(c['p'])}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")

@@ -8,6 +8,10 @@
   normal approximation with the tie correction.
 - ``cliffs_delta``: the effect size P(x > y) - P(x < y), in [-1, 1] (it equals the rank-biserial
   correlation of U).
+- ``wilcoxon``: two-sided Wilcoxon signed-rank test of paired values (the same seed's brain
+  evaluated two ways). Zero differences are dropped (Wilcoxon's own rule); the null
+  distribution of the positive rank sum is counted over every sign assignment of the mid-ranks
+  of |d|, so ties are exact. Its effect size is the matched-pairs rank-biserial correlation.
 - ``wilson``: the 95 % Wilson score interval of k successes in n trials.
 """
 from __future__ import annotations
@@ -111,6 +115,50 @@ def cliffs_delta(x: Any, y: Any) -> float | None:
         return None
     diff = a[:, None] - b[None, :]
     return float((np.count_nonzero(diff > 0) - np.count_nonzero(diff < 0)) / diff.size)
+
+
+def _subset_sum_counts(doubled: np.ndarray) -> np.ndarray:
+    """counts[s]: subsets (of any size) of the doubled ranks whose sum is s: the 2^n sign patterns."""
+    counts = np.zeros(int(doubled.sum()) + 1, dtype=float)
+    counts[0] = 1.0
+    for r in doubled.astype(int):
+        counts[r:] = counts[r:] + counts[:counts.size - r].copy()
+    return counts
+
+
+def wilcoxon(x: Any, y: Any) -> dict[str, Any]:
+    """Two-sided Wilcoxon signed-rank test of x[i] against y[i]; a pair with a None is dropped.
+
+    Returns the positive rank sum ``w``, p, the pairs used ``n`` (zero differences dropped, as
+    ``zeros``), how many went up and down, and the rank-biserial correlation ``r`` in [-1, 1]
+    (positive: x above y). Exact for every n up to 60 (the table has 2 * n(n+1)/2 entries).
+    """
+    if len(x) != len(y):
+        raise ValueError(f"paired samples differ in length: {len(x)} and {len(y)}")
+    d = np.asarray([a - b for a, b in zip(x, y) if a is not None and b is not None], dtype=float)
+    pairs = int(d.size)
+    nz = d[d != 0]
+    n = int(nz.size)
+    base = {"pairs": pairs, "n": n, "zeros": pairs - n, "up": int((nz > 0).sum()), "down": int((nz < 0).sum())}
+    if pairs == 0:
+        return {**base, "w": None, "p": None, "r": None, "method": "no data"}
+    if n == 0:
+        return {**base, "w": 0.0, "p": 1.0, "r": 0.0, "method": "exact"}
+    ranks = rankdata(np.abs(nz))
+    w = float(ranks[nz > 0].sum())
+    total = n * (n + 1) / 2.0
+    r = (2.0 * w - total) / total
+    mean_w = total / 2.0
+    if n <= 60:
+        counts = _subset_sum_counts(np.rint(ranks * 2))
+        sums = np.arange(counts.size) / 2.0
+        extreme = np.abs(sums - mean_w) >= abs(w - mean_w) - 1e-9
+        p = float(counts[extreme].sum() / counts.sum())
+        return {**base, "w": w, "p": min(1.0, p), "r": r, "method": "exact"}
+    _, ties = np.unique(ranks, return_counts=True)
+    var = n * (n + 1) * (2 * n + 1) / 24.0 - float(((ties ** 3) - ties).sum()) / 48.0
+    z = (abs(w - mean_w) - 0.5) / math.sqrt(var) if var > 0 else 0.0
+    return {**base, "w": w, "p": min(1.0, math.erfc(max(z, 0.0) / math.sqrt(2.0))), "r": r, "method": "normal"}
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:

@@ -101,6 +101,10 @@ def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
     (["experiment", "{bad_grid}", "--out", "{out}"], "setting g:"),
     (["experiment", "{owned}", "--out", "{out}"], "set by the runner"),
     (["experiment", "{bad_continue}", "--out", "{out}"], "continues 'later'"),
+    (["experiment", "{ev_unknown}", "--out", "{out}"], "evaluates 'nosuch', which is not a setting defined before"),
+    (["experiment", "{ev_options}", "--out", "{out}"], "evaluates a's brains and so takes no grid"),
+    (["experiment", "{ev_points}", "--out", "{out}"], "eval_at must be a list of a's evaluation points"),
+    (["experiment", "{ev_goto}", "--out", "{out}"], "eval_goto must be a list of 'exact', 'widen'"),
     (["experiment", "exp2"], "--out DIR is required"),
     (["report", "{out}"], "holds no experiment"),
 ])
@@ -112,6 +116,13 @@ def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv,
         "bad_grid": _toml(tmp_path, '[[setting]]\nname = "g"\ngrid = "5y5"\n', "grid.toml"),
         "owned": _toml(tmp_path, '[[setting]]\nname = "o"\nseed = 3\n', "owned.toml"),
         "bad_continue": _toml(tmp_path, '[[setting]]\nname = "c"\ncontinue = "later"\n', "cont.toml"),
+        "ev_unknown": _toml(tmp_path, '[[setting]]\nname = "e"\nevaluate = "nosuch"\n', "ev1.toml"),
+        "ev_options": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
+                                      'grid = "5x5"\n', "ev2.toml"),
+        "ev_points": _toml(tmp_path, '[[setting]]\nname = "a"\neval_at = [10]\niterations = 10\n[[setting]]\n'
+                                     'name = "e"\nevaluate = "a"\neval_at = [5]\n', "ev3.toml"),
+        "ev_goto": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
+                                   'eval_goto = ["fast"]\n', "ev4.toml"),
     }
     out = tmp_path / "out"
     args = [a.format(out=out, **files) for a in argv]
@@ -333,3 +344,82 @@ iterations = 4
     assert cli_main(["train", "--fast", "--no-progress", "--no-plots", "--iterations", "2",
                      "--out", str(tmp_path / "t")]) == 0
     assert json.loads((tmp_path / "t/config.json").read_text())["agent"]["learner"] == "extended"
+
+
+EVAL_ONLY = TINY + """
+[[setting]]
+name = "again"
+evaluate = "ref"
+
+[[setting]]
+name = "exact"
+evaluate = "ref"
+eval_goto = ["exact"]
+eval_at = [8]
+trials = 2
+
+[[setting]]
+name = "pt-widen"
+evaluate = "pt"
+eval_goto = ["widen"]
+"""
+
+
+def test_an_evaluate_only_setting_re_evaluates_the_same_brains_and_is_paired(tmp_path):
+    from lab.evaluate import evaluate_run
+    from lab.report import write_report
+
+    spec = _toml(tmp_path, EVAL_ONLY, "ev.toml")
+    out = tmp_path / "out"
+    assert _run(spec, out, jobs=2)["failed"] == []
+    differs = []
+    for seed in (0, 1):
+        ref, again, exact = (out / f"cells/{n}/seed-{seed}" for n in ("ref", "again", "exact"))
+        # no training, no copies of the brains: only the evaluations are the cell's own files
+        assert sorted(p.name for p in exact.iterdir()) == ["cell.json", "eval-8.json"]
+        # the brain's own go-to on the same checkpoints and trial seeds: the very same records
+        for p in (4, 8):
+            assert (again / f"eval-{p}.json").read_bytes() == (ref / f"eval-{p}.json").read_bytes()
+        direct = evaluate_run(ref / "checkpoints/8.npz", trials=2, seed=seed, max_steps=1,
+                              goto={"goto_explore": False})["records"]
+        got = json.loads((exact / "eval-8.json").read_text())
+        assert got == json.loads(json.dumps(direct))
+        own = [r for r in json.loads((ref / "eval-8.json").read_text()) if r["trial"] == 0]
+        differs.append([r for r in got if r["trial"] == 0] != own)
+        res = json.loads((exact / "cell.json").read_text())
+        assert res["evaluated"] == {"setting": "ref", "seed": seed} and res["evals"]["8"]["goto_explore"] is False
+        assert res["curve"] == json.loads((ref / "cell.json").read_text())["curve"]
+        ptw = json.loads((out / f"cells/pt-widen/seed-{seed}/cell.json").read_text())
+        assert ptw["evals"]["4"]["goto_widen"] is True and ptw["start_iteration"] == 8
+    assert any(differs)  # exact postures are another go-to: the same trials end elsewhere
+    text = write_report([out])[0].read_text()
+    results = json.loads((out / "results.json").read_text())
+    paired = {(c["a"], c["b"]) for c in results["comparisons"] if c.get("paired")}
+    assert paired == {("ref", "again"), ("ref", "exact"), ("again", "exact"), ("pt", "pt-widen")}
+    assert "Wilcoxon signed-rank" in text and "none: ref's brains" in text
+    states = text.split("## States visited", 1)[1].split("\n## ", 1)[0]
+    assert "| ref |" in states and "| exact |" not in states  # the same learning is not listed twice
+
+
+def test_evaluate_only_cells_are_reused_by_their_work_and_skipped_when_their_brains_failed(tmp_path, monkeypatch):
+    spec = _toml(tmp_path, EVAL_ONLY, "ev.toml")
+    first = tmp_path / "first"
+    real = ex._train_cell
+
+    def flaky(task, *a, **kw):
+        if task["setting"] == "ref" and task["seed"] == 1:
+            raise FloatingPointError("diverged on purpose")
+        return real(task, *a, **kw)
+
+    monkeypatch.setattr(ex, "_train_cell", flaky)
+    res = _run(spec, first, jobs=2)
+    assert sorted(res["failed"]) == ["again seed 1", "exact seed 1", "pt seed 1", "pt-widen seed 1", "ref seed 1"]
+    assert "evaluates ref seed 1, which failed" in json.loads((first / "cells/exact/seed-1/cell.json").read_text())["error"]
+    monkeypatch.setattr(ex, "_train_cell", real)
+    other = _toml(tmp_path, EVAL_ONLY.replace('eval_goto = ["widen"]', 'eval_goto = ["exact", "widen"]'), "ev2.toml")
+    second = tmp_path / "second"
+    exp = load_spec(str(other))
+    exp.seeds = [0]
+    res = run_experiment(exp, second, progress=False, reuse=[first])
+    assert res["cells"] == 1  # only pt-widen's go-to changed; every other cell's work is in `first`
+    assert json.loads((second / "cells/pt-widen/seed-0/cell.json").read_text())["evals"]["4"]["goto_explore"] is False

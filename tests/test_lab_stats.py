@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from lab.stats import bootstrap_ci, cliffs_delta, mann_whitney, rankdata, wilson
+from lab.stats import bootstrap_ci, cliffs_delta, mann_whitney, rankdata, wilcoxon, wilson
 
 
 def brute_force_p(x: list[float], y: list[float]) -> float:
@@ -68,3 +68,46 @@ def test_wilson_interval():
     lo, hi = wilson(5, 10)
     assert lo == pytest.approx(0.2366, abs=1e-3) and hi == pytest.approx(0.7634, abs=1e-3)
     assert wilson(0, 0) == (0.0, 1.0)
+
+
+def brute_force_signed_rank_p(d: list[float]) -> float:
+    """Two-sided p of the positive rank sum over every sign pattern of |d| (the definition)."""
+    nz = [v for v in d if v != 0]
+    ranks = rankdata(np.abs(nz))
+    mean_w = ranks.sum() / 2
+    obs = abs(ranks[np.asarray(nz) > 0].sum() - mean_w)
+    sums = [abs(sum(r for r, s in zip(ranks, signs) if s) - mean_w)
+            for signs in itertools.product([0, 1], repeat=len(nz))]
+    return sum(s >= obs - 1e-9 for s in sums) / len(sums)
+
+
+def test_signed_rank_all_up_gives_the_textbook_exact_p():
+    r = wilcoxon([0.5 + i for i in range(10)], [0.0] * 10)
+    assert r["p"] == pytest.approx(2 / 1024) and r["up"] == 10 and r["down"] == 0 and r["r"] == 1.0
+
+
+@pytest.mark.parametrize("d", [
+    [0.1, -0.2, 0.3, 0.3, -0.1, 0.4, 0.0, 0.2],      # ties in |d| and a zero
+    [0.0333, 0.0444, -0.0111, 0.0778, 0.0667, 0.0111, 0.0333, 0.1556, 0.0222, 0.0667],
+    [-1, -2, -3, 4, -5, -6],
+])
+def test_signed_rank_exact_p_matches_enumeration_with_ties_and_zeros(d):
+    r = wilcoxon(d, [0.0] * len(d))
+    assert r["p"] == pytest.approx(brute_force_signed_rank_p(d), abs=1e-12)
+    assert r["zeros"] == sum(v == 0 for v in d) and r["n"] + r["zeros"] == len(d)
+
+
+def test_signed_rank_drops_incomplete_pairs_and_refuses_unequal_lengths():
+    r = wilcoxon([1.0, None, 3.0, 2.0], [0.0, 1.0, None, 2.5])
+    assert r["pairs"] == 2 and r["up"] == 1 and r["down"] == 1
+    assert wilcoxon([1.0, 1.0], [1.0, 1.0])["p"] == 1.0
+    assert wilcoxon([None], [1.0])["p"] is None
+    with pytest.raises(ValueError, match="differ in length"):
+        wilcoxon([1.0], [1.0, 2.0])
+
+
+def test_signed_rank_large_samples_use_the_normal_approximation():
+    rng = np.random.default_rng(2)
+    x = list(rng.normal(0.3, 1, 80))
+    r = wilcoxon(x, [0.0] * 80)
+    assert r["method"] == "normal" and 0 < r["p"] < 0.05
