@@ -147,6 +147,10 @@ class Session:
         self.agent.discard_pending()  # the last planned move of the previous go-to is not made
         self.agent.start_goto(target, self.max_steps)
         res = self.agent.step(self.obs.x, self._g())
+        # The brain's own belief at the start, before any move: the probability that its greedy
+        # path succeeds at every step within the limit (Planner.reach_probability), and whether
+        # that makes the target "reachable" to it (visited, and p_reach >= goto_min_p).
+        belief = res.goto or {}
         seen = [start_posture]
         moves = 0
         while not (res.goto and res.goto.get("done")):
@@ -162,6 +166,7 @@ class Session:
         self.postures.extend(seen[1:])
         return {"to": name, "from": start_posture, "target_state": target, "final_state": int(res.state),
                 "agent_reached": bool(res.goto and res.goto.get("reached")), "moves": moves,
+                "p_reach": float(belief.get("p_reach", 0.0)), "believed": bool(belief.get("reachable", False)),
                 "final_posture": final, "final_truth": truth, "success": final == name, "postures": seen}
 
     async def scripted(self, name: str) -> bool:
@@ -310,7 +315,7 @@ async def _trial(run: Run, test: str, trial: int, seed: int, max_steps: int) -> 
             legs, ok = [], True
             for name in ROLLS[test]:
                 r = await s.goto(name)
-                legs.append({k: r[k] for k in ("from", "to", "final_posture", "success", "moves")})
+                legs.append({k: r[k] for k in ("from", "to", "final_posture", "success", "moves", "p_reach", "believed")})
                 if not r["success"]:
                     ok = False
                     break
@@ -392,7 +397,20 @@ def summarize(records: list[dict[str, Any]], names: list[str]) -> dict[str, dict
         moves = [r["moves"] for r in rs if r["success"] and "moves" in r]
         out[name] = {"trials": n, "successes": k, "rate": (k / n) if n else None,
                      "mean_moves": float(np.mean(moves)) if moves else None}
+        beliefs = [_believed(r) for r in rs]
+        if rs and all(b is not None for b in beliefs):  # records written before the belief was kept have none
+            out[name]["believed"] = sum(beliefs)
+            out[name]["failed_believed"] = sum(1 for r, b in zip(rs, beliefs) if b and not r["success"])
     return out
+
+
+def _believed(r: dict[str, Any]) -> bool | None:
+    """Did the brain believe the target reachable when the go-to started? A roll: every leg it
+    started; a leg it never started (an earlier one failed) does not count against it."""
+    if "legs" in r:
+        got = [leg.get("believed") for leg in r["legs"]]
+        return None if any(b is None for b in got) else all(got)
+    return r.get("believed")
 
 
 def _works(d: dict[str, Any] | None, threshold: float) -> bool:

@@ -518,6 +518,42 @@ def goto_section(exp_name: str, settings: list[SettingData], rows_data: dict[str
     return lines
 
 
+def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Failed go-tos split by what the brain believed when each started (records that keep it)."""
+    rows = []
+    for sd in (s for s in settings if s.is_train and s.cells):
+        p = sd.spec["eval_at"][-1]
+        per: dict[str, list[int]] = {}
+        for c in sd.cells:
+            for name, d in ((c.get("evals") or {}).get(str(p), {}).get("directions") or {}).items():
+                if "believed" not in d:
+                    continue
+                t = per.setdefault(name, [0, 0, 0, 0])
+                t[0] += d["trials"]
+                t[1] += d["successes"]
+                t[2] += d["failed_believed"]
+                t[3] += d["trials"] - d["successes"] - d["failed_believed"]
+        if not per:
+            continue
+        total = [sum(v[i] for v in per.values()) for i in range(4)]
+        results.setdefault(sd.name, {})["belief"] = {"point": p, "directions": per, "total": total}
+        n, k, fb, fn = total
+        pct = (lambda a, b: f"{100 * a / b:.0f} %" if b else "–")
+        detail = ", ".join(f"{name} {v[2]}/{v[3]}" for name, v in per.items() if v[2] + v[3])
+        rows.append([sd.name, str(n), str(k), str(fb), str(fn), pct(fn, fb + fn), detail])
+    if not rows:
+        return []
+    return ["## Why go-to fails: what the brain believed", "",
+            "At the last evaluation point, summed over seeds and trials: each failed go-to by what the brain "
+            "believed when it started, before any move. *Believed* means the target was visited and the "
+            "probability that the greedy path succeeds at every step within the step limit "
+            "(`Planner.reach_probability`) was at least `goto_min_p`; a roll counts as believed when every leg "
+            "it started was. A failure the brain did not believe in is a gap in what it learnt (no reliable "
+            "route); only a believed one can be helped by a better go-to.", "",
+            *_md_table(["setting", "trials", "successes", "failed, believed", "failed, not believed",
+                        "share not believed", "per direction (failed believed / not)"], rows), ""]
+
+
 def _thesis_symbol(text: str) -> str:
     if not text:
         return ""
@@ -643,6 +679,7 @@ def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
         lines += ["## Failure probabilities at the evaluation points (Figure 5.5)", "", "![p_fail](p_fail.png)", ""]
     lines += states_section(settings, rows_data, results)
     lines += goto_section(exp_name if len(dirs) == 1 else "", settings, rows_data, results)
+    lines += belief_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
     lines += unit_section(settings, results)
     comps = comparisons(settings)
@@ -722,7 +759,9 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
             st = []
             for p in (100, 1000):
                 vals = [v for v in (visited_at(c, p) for c in sd.cells) if v is not None]
-                st.append(f"{np.mean(vals):.1f} ± {np.std(vals, ddof=1) if len(vals) > 1 else 0:.1f}" if vals and not sd.spec.get("continue") else "–")
+                st.append(f"{sd.evaluates}'s" if sd.evaluates else
+                          f"{np.mean(vals):.1f} ± {np.std(vals, ddof=1) if len(vals) > 1 else 0:.1f}"
+                          if vals and not sd.spec.get("continue") else "–")
             p = sd.spec["eval_at"][-1]
             g = goto_table(sd, p)
             mg = [v for v in (mean_goto(c, p) for c in sd.cells) if v is not None]

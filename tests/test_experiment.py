@@ -397,6 +397,11 @@ def test_an_evaluate_only_setting_re_evaluates_the_same_brains_and_is_paired(tmp
     paired = {(c["a"], c["b"]) for c in results["comparisons"] if c.get("paired")}
     assert paired == {("ref", "again"), ("ref", "exact"), ("again", "exact"), ("pt", "pt-widen")}
     assert "Wilcoxon signed-rank" in text and "none: ref's brains" in text
+    # failures split by the brain's belief: every trial of the last point counted once
+    for name, trials in (("ref", 1), ("exact", 2)):
+        n, k, fb, fn = results["settings"][name]["belief"]["total"]
+        assert n == 2 * 9 * trials and k + fb + fn == n
+    assert "## Why go-to fails" in text
     states = text.split("## States visited", 1)[1].split("\n## ", 1)[0]
     assert "| ref |" in states and "| exact |" not in states  # the same learning is not listed twice
 

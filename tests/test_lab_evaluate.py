@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from dataclasses import replace
 import sys
 from pathlib import Path
 
@@ -182,3 +183,46 @@ def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkey
     assert d["goto_widen"] is True and d["goto_explore"] is True
     with pytest.raises(ev.CliError, match="not a go-to setting: lam"):
         ev.evaluate_run(bioloid_run, trials=1, goto={"lam": 0.5})
+
+
+def test_each_go_to_keeps_what_the_brain_believed_before_its_first_move(bioloid_run: Path, monkeypatch):
+    """p_reach is the brain's own reach_probability of the state the go-to starts from, and
+    "believed" is its reachable flag; summarize counts failures by that belief."""
+    seen: list[tuple[float, bool]] = []
+    real = Agent.step
+
+    def spy(self, x, g):
+        first = self.goto_state is not None and self.goto_state["steps"] == 0 and self.pending is None
+        res = real(self, x, g)
+        if first:  # recompute independently from the brain the go-to was started on
+            reach = self.planner.reach_probability(res.goto["target"], self._goto_q if self._goto_q is not None
+                                                   else self.planner.goto_values(res.goto["target"])[1],
+                                                   horizon=res.goto["max_steps"])
+            p = float(reach[res.state])
+            seen.append((p, bool(self.visits[res.goto["target"]] > 0 and p >= self.config.goto_min_p)))
+        return res
+
+    monkeypatch.setattr(Agent, "step", spy)
+    real_agent = ev.Run.agent
+
+    def lenient(self, seed):  # this young brain believes in no route at the default goto_min_p 0.25
+        agent = real_agent(self, seed)
+        agent.config = replace(agent.config, goto_min_p=0.1)
+        return agent
+
+    monkeypatch.setattr(ev.Run, "agent", lenient)
+    d = ev.evaluate_run(bioloid_run, trials=2, seed=3, max_steps=3)
+    starts = [r for r in d["records"] if "legs" not in r]
+    legs = [leg for r in d["records"] if "legs" in r for leg in r["legs"]]
+    # the go-tos in the order they ran: a roll's legs run where the roll's record stands
+    ordered = [x for r in d["records"] for x in (r["legs"] if "legs" in r else [r])]
+    assert len(ordered) == len(starts) + len(legs) == len(seen)
+    assert [(x["p_reach"], x["believed"]) for x in ordered] == seen
+    assert any(b for _, b in seen) and not all(b for _, b in seen)  # both kinds occur on this brain
+    for name, s in d["directions"].items():
+        recs = [r for r in d["records"] if r.get("direction") == name]
+        bel = [all(leg["believed"] for leg in r["legs"]) if "legs" in r else r["believed"] for r in recs]
+        assert s["believed"] == sum(bel)
+        assert s["failed_believed"] == sum(b and not r["success"] for r, b in zip(recs, bel))
+    old = [{k: v for k, v in r.items() if k not in ("p_reach", "believed")} for r in starts]
+    assert "believed" not in ev.summarize(old, ["back->right"])["back->right"]  # records from before: no claim
