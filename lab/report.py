@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from lab.evaluate import ROWS, SYMBOL, table_cells
-from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, effect_words, mann_whitney, wilcoxon
+from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, detectable, effect_words, mann_whitney, wilcoxon
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
 STATE_POINTS = (100, 500, 1000, 2000)
@@ -149,7 +149,8 @@ def compare(a: list[float | None], b: list[float | None]) -> dict[str, Any]:
     xb = [v for v in b if v is not None]
     return {"n": [len(xa), len(xb)], "median": [float(np.median(xa)) if xa else None, float(np.median(xb)) if xb else None],
             "mean": [float(np.mean(xa)) if xa else None, float(np.mean(xb)) if xb else None],
-            "u": mw["u"], "p": mw["p"], "method": mw["method"], "cliffs_delta": delta, "effect": effect_words(delta)}
+            "u": mw["u"], "p": mw["p"], "method": mw["method"], "cliffs_delta": delta, "effect": effect_words(delta),
+            "detectable": detectable(a, b)}
 
 
 def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str, Any]:
@@ -165,7 +166,7 @@ def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str
     return {"n": [len(ka), len(kb)], "median": [float(np.median(ka)) if ka else None, float(np.median(kb)) if kb else None],
             "mean": [float(np.mean(ka)) if ka else None, float(np.mean(kb)) if kb else None],
             "u": w["w"], "p": w["p"], "method": f"paired, {w['method']}", "cliffs_delta": w["r"],
-            "effect": effect_words(w["r"]), "paired": True, "up": w["up"], "down": w["down"], "zeros": w["zeros"],
+            "effect": effect_words(w["r"]), "detectable": detectable(xa, xb, paired=True), "paired": True, "up": w["up"], "down": w["down"], "zeros": w["zeros"],
             "seeds": seeds}
 
 
@@ -627,7 +628,8 @@ def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
     if not comps:
         return []
     rows = [[c["a"], c["b"], c["metric"], f"{fmt(c['mean'][0])} / {fmt(c['mean'][1])}",
-             f"{fmt_p(c['p'])} ({c['method']})", fmt(c["cliffs_delta"]), verdict(c)] for c in comps]
+             f"{fmt_p(c['p'])} ({c['method']})", fmt(c["cliffs_delta"]), fmt(c.get("detectable")), verdict(c)]
+            for c in comps]
     paired = any(c.get("paired") for c in comps)
     return ["## Comparisons between settings", "",
             f"Two-sided Mann–Whitney U test over seeds (exact when n₁·n₂ ≤ 400, ties by mid-ranks), effect size "
@@ -638,7 +640,11 @@ def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
                 "of the seeds' differences (exact, zero differences dropped, ties by mid-ranks), and the effect "
                 "size in the δ column is the matched-pairs rank-biserial correlation r = (W₊ − W₋)/(W₊ + W₋)."), ""]
               if paired else []),
-            *_md_table(["a", "b", "measure", "mean a / b", "p", "Cliff's δ", "reading"], rows), ""]
+            "“Detectable” is a planning figure, not a test: the smallest difference of means that this many seeds, "
+            "with the spread seen here, would find at p < 0.05 with 80 % power (normal approximation, divided by "
+            "the rank tests' efficiency 3/π; paired rows from the spread of the seeds' differences). A difference "
+            "well below it is one the experiment could not have seen.", "",
+            *_md_table(["a", "b", "measure", "mean a / b", "p", "Cliff's δ", "detectable", "reading"], rows), ""]
 
 
 def failed_section(settings: list[SettingData]) -> list[str]:

@@ -13,6 +13,9 @@
   distribution of the positive rank sum is counted over every sign assignment of the mid-ranks
   of |d|, so ties are exact. Its effect size is the matched-pairs rank-biserial correlation.
 - ``wilson``: the 95 % Wilson score interval of k successes in n trials.
+- ``detectable``: the smallest difference of means a two-sided test at 5 % finds with 80 %
+  power, given the spread seen: the normal approximation, divided by the rank tests' asymptotic
+  efficiency against the t-test under normality (3/pi). A planning figure, not a test.
 """
 from __future__ import annotations
 
@@ -159,6 +162,33 @@ def wilcoxon(x: Any, y: Any) -> dict[str, Any]:
     var = n * (n + 1) * (2 * n + 1) / 24.0 - float(((ties ** 3) - ties).sum()) / 48.0
     z = (abs(w - mean_w) - 0.5) / math.sqrt(var) if var > 0 else 0.0
     return {**base, "w": w, "p": min(1.0, math.erfc(max(z, 0.0) / math.sqrt(2.0))), "r": r, "method": "normal"}
+
+
+Z80 = 0.8416212335729143
+RANK_EFFICIENCY = 3.0 / math.pi  # Pitman efficiency of Mann-Whitney and signed-rank vs t, normal data
+
+
+def detectable(x: Any, y: Any | None = None, paired: bool = False) -> float | None:
+    """Smallest difference of means detectable at alpha 0.05 (two-sided) with 80 % power.
+
+    Unpaired: from the pooled sd of x and y. Paired (y given, same length): from the sd of the
+    differences. None with fewer than two values (or pairs), or no spread to scale by.
+    """
+    if paired:
+        d = np.asarray([a - b for a, b in zip(x, y) if a is not None and b is not None], dtype=float)
+        if d.size < 2:
+            return None
+        se = float(np.std(d, ddof=1)) / math.sqrt(d.size)
+    else:
+        a = np.asarray([v for v in x if v is not None], dtype=float)
+        b = np.asarray([v for v in (y or []) if v is not None], dtype=float)
+        if a.size < 2 or b.size < 2:
+            return None
+        pooled = ((a.size - 1) * np.var(a, ddof=1) + (b.size - 1) * np.var(b, ddof=1)) / (a.size + b.size - 2)
+        se = math.sqrt(float(pooled) * (1.0 / a.size + 1.0 / b.size))
+    if se == 0.0:
+        return None
+    return (Z95 + Z80) * se / math.sqrt(RANK_EFFICIENCY)
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:

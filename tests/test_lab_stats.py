@@ -111,3 +111,18 @@ def test_signed_rank_large_samples_use_the_normal_approximation():
     x = list(rng.normal(0.3, 1, 80))
     r = wilcoxon(x, [0.0] * 80)
     assert r["method"] == "normal" and 0 < r["p"] < 0.05
+
+
+def test_detectable_difference_follows_the_textbook_formula():
+    from lab.stats import detectable
+
+    a, b = [0.1, 0.3, 0.5, 0.7], [0.2, 0.4, 0.4, 0.6, 0.9]
+    pooled = (3 * np.var(a, ddof=1) + 4 * np.var(b, ddof=1)) / 7
+    want = (1.959964 + 0.841621) * np.sqrt(pooled * (1 / 4 + 1 / 5)) / np.sqrt(3 / np.pi)
+    assert detectable(a, b) == pytest.approx(want, rel=1e-6)
+    d = [0.05, -0.02, 0.08, 0.01]
+    want = (1.959964 + 0.841621) * np.std(d, ddof=1) / 2 / np.sqrt(3 / np.pi)
+    assert detectable([v + 1 for v in d], [1.0] * 4, paired=True) == pytest.approx(want, rel=1e-6)
+    # more seeds: a smaller difference is detectable (by sqrt(n), with the same spread)
+    assert detectable(a * 4, b * 4) < detectable(a, b)
+    assert detectable([0.5], [0.1, 0.2]) is None and detectable([1, 1], [1, 1]) is None
