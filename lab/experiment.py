@@ -188,6 +188,9 @@ def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "exper
     unknown = sorted(set(data) - known_top)
     if unknown:
         raise CliError(f"{where}: unknown key(s) {', '.join(unknown)} (settings go in [[setting]] tables)")
+    per_setting = sorted({"continue", "evaluate"} & set(data))
+    if per_setting:
+        raise CliError(f"{where}: {', '.join(per_setting)} belongs in a [[setting]] table (it names another setting)")
     raw = data.get("setting")
     if not isinstance(raw, list) or not raw:
         raise CliError(f"{where}: no [[setting]] tables")

@@ -105,6 +105,7 @@ def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
     (["experiment", "{ev_options}", "--out", "{out}"], "evaluates a's brains and so takes no grid"),
     (["experiment", "{ev_points}", "--out", "{out}"], "eval_at must be a list of a's evaluation points"),
     (["experiment", "{ev_goto}", "--out", "{out}"], "eval_goto must be a list of 'exact', 'widen'"),
+    (["experiment", "{ev_top}", "--out", "{out}"], "evaluate belongs in a [[setting]] table"),
     (["experiment", "exp2"], "--out DIR is required"),
     (["report", "{out}"], "holds no experiment"),
 ])
@@ -121,6 +122,7 @@ def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv,
                                       'grid = "5x5"\n', "ev2.toml"),
         "ev_points": _toml(tmp_path, '[[setting]]\nname = "a"\neval_at = [10]\niterations = 10\n[[setting]]\n'
                                      'name = "e"\nevaluate = "a"\neval_at = [5]\n', "ev3.toml"),
+        "ev_top": _toml(tmp_path, 'evaluate = "a"\n[[setting]]\nname = "a"\n', "ev5.toml"),
         "ev_goto": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
                                    'eval_goto = ["fast"]\n', "ev4.toml"),
     }
