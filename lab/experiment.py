@@ -836,10 +836,20 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
                 st = parent_state(c)
                 if st == "ok":
                     brain: Any = None
-                    if c.setting.evaluate_from:
-                        brain = evaluate_inputs(cell_dir(out, c.setting.evaluate_from, c.seed), c.setting.eval_at)
-                    elif c.setting.continue_from:
-                        brain = (cell_dir(out, c.setting.continue_from, c.seed) / "brain.npz").read_bytes()
+                    try:
+                        if c.setting.evaluate_from:
+                            brain = evaluate_inputs(cell_dir(out, c.setting.evaluate_from, c.seed), c.setting.eval_at)
+                        elif c.setting.continue_from:
+                            brain = (cell_dir(out, c.setting.continue_from, c.seed) / "brain.npz").read_bytes()
+                    except (OSError, KeyError, ValueError) as exc:  # e.g. a reused cell without kept checkpoints
+                        pending.remove(c)
+                        blocked.add(c.key)
+                        res = store_cell(out, _failed_payload(c, f"its input is missing: {type(exc).__name__}: "
+                                                                 f"{' '.join(str(exc).split())[:300]}"))
+                        failed.append(f"{c.setting.name} seed {c.seed}")
+                        bar.update(1)
+                        bar.write(_cell_line(res), file=stream)
+                        continue
                     be.submit(c, cell_task(exp, c.setting, c.seed), brain)
                     pending.remove(c)
                 elif st == "failed":

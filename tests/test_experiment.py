@@ -423,6 +423,22 @@ def test_evaluate_only_cells_are_reused_by_their_work_and_skipped_when_their_bra
     assert sorted(res["failed"]) == ["again seed 1", "exact seed 1", "pt seed 1", "pt-widen seed 1", "ref seed 1"]
     assert "evaluates ref seed 1, which failed" in json.loads((first / "cells/exact/seed-1/cell.json").read_text())["error"]
     monkeypatch.setattr(ex, "_train_cell", real)
+    # a brain the driver cannot read fails that cell only, with the reason on one line
+    lost = tmp_path / "lost"
+    exp = load_spec(str(spec))
+    exp.seeds = [0]
+    real_inputs = ex.evaluate_inputs
+
+    def missing(src, eval_at):
+        if eval_at == [8]:  # exact's
+            raise FileNotFoundError(f"{src}/checkpoints/8.npz")
+        return real_inputs(src, eval_at)
+
+    monkeypatch.setattr(ex, "evaluate_inputs", missing)
+    res = run_experiment(exp, lost, progress=False)
+    assert res["failed"] == ["exact seed 0"] and ex.cell_status(lost, "again", 0) == "ok"
+    assert "its input is missing: FileNotFoundError" in json.loads((lost / "cells/exact/seed-0/cell.json").read_text())["error"]
+    monkeypatch.setattr(ex, "evaluate_inputs", real_inputs)
     other = _toml(tmp_path, EVAL_ONLY.replace('eval_goto = ["widen"]', 'eval_goto = ["exact", "widen"]'), "ev2.toml")
     second = tmp_path / "second"
     exp = load_spec(str(other))
