@@ -57,8 +57,10 @@ class SettingData:
 
     @property
     def brains(self) -> str:
-        """The setting that trained this setting's brains: two settings with the same are paired by seed."""
-        return self.evaluates or self.spec["name"]
+        """The setting that trained this setting's brains: two settings with the same are paired by seed.
+        Prefixed like ``name``, so settings of two experiments compared together are never paired."""
+        prefix = self.name[:len(self.name) - len(self.spec["name"])]
+        return prefix + (self.evaluates or self.spec["name"])
 
 
 def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[SettingData]]:
@@ -166,8 +168,8 @@ def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str
     return {"n": [len(ka), len(kb)], "median": [float(np.median(ka)) if ka else None, float(np.median(kb)) if kb else None],
             "mean": [float(np.mean(ka)) if ka else None, float(np.mean(kb)) if kb else None],
             "u": w["w"], "p": w["p"], "method": f"paired, {w['method']}", "cliffs_delta": w["r"],
-            "effect": effect_words(w["r"]), "detectable": detectable(xa, xb, paired=True), "paired": True, "up": w["up"], "down": w["down"], "zeros": w["zeros"],
-            "seeds": seeds}
+            "effect": effect_words(w["r"]), "detectable": detectable(xa, xb, paired=True), "paired": True,
+            "up": w["up"], "down": w["down"], "zeros": w["zeros"], "seeds": seeds}
 
 
 def comparisons(settings: list[SettingData]) -> list[dict[str, Any]]:

@@ -404,6 +404,18 @@ def test_an_evaluate_only_setting_re_evaluates_the_same_brains_and_is_paired(tmp
         n, k, fb, fn = results["settings"][name]["belief"]["total"]
         assert n == 2 * 9 * trials and k + fb + fn == n
     assert "## Why go-to fails" in text
+    # two experiments compared together: the same setting name is not the same brains
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(out, other)
+    spec_b = json.loads((other / "experiment.json").read_text())
+    (other / "experiment.json").write_text(json.dumps({**spec_b, "name": "tiny-b"}))
+    write_report([out, other], out=tmp_path / "both")
+    comps = json.loads((tmp_path / "both/results.json").read_text())["comparisons"]
+    kinds = {(c["a"], c["b"]): bool(c.get("paired")) for c in comps}
+    assert kinds[("tiny:ref", "tiny:again")] and kinds[("tiny-b:ref", "tiny-b:exact")]
+    assert not kinds[("tiny:ref", "tiny-b:ref")] and not kinds[("tiny:again", "tiny-b:again")]
     states = text.split("## States visited", 1)[1].split("\n## ", 1)[0]
     assert "| ref |" in states and "| exact |" not in states  # the same learning is not listed twice
 
