@@ -522,39 +522,42 @@ def goto_section(exp_name: str, settings: list[SettingData], rows_data: dict[str
 
 
 def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
-    """Failed go-tos split by what the brain believed when each started (records that keep it)."""
+    """Go-tos split by what the brain believed when each started (records that keep it)."""
     rows = []
     for sd in (s for s in settings if s.is_train and s.cells):
         p = sd.spec["eval_at"][-1]
-        per: dict[str, list[int]] = {}
+        per: dict[str, dict[str, int]] = {}
         for c in sd.cells:
             for name, d in ((c.get("evals") or {}).get(str(p), {}).get("directions") or {}).items():
                 if "believed" not in d:
                     continue
-                t = per.setdefault(name, [0, 0, 0, 0])
-                t[0] += d["trials"]
-                t[1] += d["successes"]
-                t[2] += d["failed_believed"]
-                t[3] += d["trials"] - d["successes"] - d["failed_believed"]
+                t = per.setdefault(name, {"trials": 0, "successes": 0, "believed": 0, "failed_believed": 0})
+                for k in t:
+                    t[k] += d[k]
         if not per:
             continue
-        total = [sum(v[i] for v in per.values()) for i in range(4)]
-        results.setdefault(sd.name, {})["belief"] = {"point": p, "directions": per, "total": total}
-        n, k, fb, fn = total
-        pct = (lambda a, b: f"{100 * a / b:.0f} %" if b else "–")
-        detail = ", ".join(f"{name} {v[2]}/{v[3]}" for name, v in per.items() if v[2] + v[3])
-        rows.append([sd.name, str(n), str(k), str(fb), str(fn), pct(fn, fb + fn), detail])
+        tot = {k: sum(v[k] for v in per.values()) for k in ("trials", "successes", "believed", "failed_believed")}
+        results.setdefault(sd.name, {})["belief"] = {"point": p, "directions": per, "total": tot}
+        n, b = tot["trials"], tot["believed"]
+        ok_b = b - tot["failed_believed"]
+        ok_n = tot["successes"] - ok_b
+        fails = n - tot["successes"]
+        rate = (lambda a, m: f"{a / m:.2f} ({a} of {m})" if m else "–")
+        detail = ", ".join(f"{name} {v['failed_believed']}/{v['trials'] - v['successes'] - v['failed_believed']}"
+                           for name, v in per.items() if v["trials"] > v["successes"])
+        rows.append([sd.name, str(n), f"{b} ({100 * b / n:.0f} %)" if n else "–", rate(ok_b, b), rate(ok_n, n - b),
+                     f"{100 * (fails - tot['failed_believed']) / fails:.0f} %" if fails else "–", detail])
     if not rows:
         return []
     return ["## Why go-to fails: what the brain believed", "",
-            "At the last evaluation point, summed over seeds and trials: each failed go-to by what the brain "
+            "At the last evaluation point, summed over seeds and trials: every go-to by what the brain "
             "believed when it started, before any move. *Believed* means the target was visited and the "
-            "probability that the greedy path succeeds at every step within the step limit "
-            "(`Planner.reach_probability`) was at least `goto_min_p`; a roll counts as believed when every leg "
-            "it started was. A failure the brain did not believe in is a gap in what it learnt (no reliable "
-            "route); only a believed one can be helped by a better go-to.", "",
-            *_md_table(["setting", "trials", "successes", "failed, believed", "failed, not believed",
-                        "share not believed", "per direction (failed believed / not)"], rows), ""]
+            "probability that the greedy path succeeds at every step, without a retry, within the step limit "
+            "(`Planner.reach_probability`) was at least `goto_min_p` (0.25); a roll counts as believed when every "
+            "leg it started was. Success when believed measures how far the brain's trust holds on the body; "
+            "a failure it did not believe in points at what it has not learnt (no route it trusts).", "",
+            *_md_table(["setting", "trials", "believed", "success when believed", "success when not",
+                        "failures not believed", "per direction (failed believed / not)"], rows), ""]
 
 
 def _thesis_symbol(text: str) -> str:

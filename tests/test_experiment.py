@@ -401,9 +401,12 @@ def test_an_evaluate_only_setting_re_evaluates_the_same_brains_and_is_paired(tmp
     assert "Wilcoxon signed-rank" in text and "none: ref's brains" in text
     # failures split by the brain's belief: every trial of the last point counted once
     for name, trials in (("ref", 1), ("exact", 2)):
-        n, k, fb, fn = results["settings"][name]["belief"]["total"]
-        assert n == 2 * 9 * trials and k + fb + fn == n
-    assert "## Why go-to fails" in text
+        tot = results["settings"][name]["belief"]["total"]
+        assert tot["trials"] == 2 * 9 * trials and tot["failed_believed"] <= tot["believed"] <= tot["trials"]
+        per_cell = [json.loads((out / f"cells/{name}/seed-{s}/cell.json").read_text())["evals"]["8"]["directions"]
+                    for s in (0, 1)]
+        assert tot["successes"] == sum(d["successes"] for dirs in per_cell for d in dirs.values())
+    assert "## Why go-to fails" in text and "success when believed" in text
     # two experiments compared together: the same setting name is not the same brains
     import shutil
 
