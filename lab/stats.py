@@ -138,7 +138,8 @@ def wilcoxon(x: Any, y: Any) -> dict[str, Any]:
     """
     if len(x) != len(y):
         raise ValueError(f"paired samples differ in length: {len(x)} and {len(y)}")
-    d = np.asarray([a - b for a, b in zip(x, y) if a is not None and b is not None], dtype=float)
+    # rounded, so that differences equal but for float noise (means of rates) tie and zeros drop
+    d = np.round(np.asarray([a - b for a, b in zip(x, y) if a is not None and b is not None], dtype=float), 12)
     pairs = int(d.size)
     nz = d[d != 0]
     n = int(nz.size)

@@ -97,6 +97,15 @@ def test_signed_rank_exact_p_matches_enumeration_with_ties_and_zeros(d):
     assert r["zeros"] == sum(v == 0 for v in d) and r["n"] + r["zeros"] == len(d)
 
 
+def test_signed_rank_ties_differences_that_differ_only_by_float_noise():
+    # |0.3 - 0.2| and |0.3 - 0.4| differ in floating point, and 0.1 + 0.2 - 0.3 is not 0; as
+    # rates they are a tie and no change
+    r = wilcoxon([0.3, 0.3, 0.7, 0.1 + 0.2], [0.2, 0.4, 0.5, 0.3])
+    assert r["zeros"] == 1 and r["n"] == 3
+    assert r["w"] == 1.5 + 3  # the tied pair shares ranks 1 and 2
+    assert r["p"] == pytest.approx(brute_force_signed_rank_p([0.1, -0.1, 0.2]), abs=1e-12)
+
+
 def test_signed_rank_drops_incomplete_pairs_and_refuses_unequal_lengths():
     r = wilcoxon([1.0, None, 3.0, 2.0], [0.0, 1.0, None, 2.5])
     assert r["pairs"] == 2 and r["up"] == 1 and r["down"] == 1
