@@ -749,7 +749,8 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
         runs = spec.get("runs", [])
         cmds = [" ".join(r["command"]) for r in runs if r.get("command")]
         lines += [f"## {spec.get('title') or spec['name']}", "",
-                  f"{spec.get('description', '')} Thesis section {spec.get('section', '?')}. Report: [{where}]({_rel(where)}).",
+                  f"{spec.get('description', '')} Thesis section {spec.get('section', '?')}. "
+                  f"Seeds {seed_ranges(spec.get('seeds', []))}. Report: [{where}]({_rel(where)}).",
                   ""]
         if cmds:
             lines += ["```sh", *dict.fromkeys(cmds), "```", ""]
@@ -817,6 +818,17 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                          "(Ray start-up included).")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def seed_ranges(seeds: list[int]) -> str:
+    """[0, 1, 2, 5, 100, 101] -> "0–2, 5, 100–101"."""
+    runs: list[list[int]] = []
+    for v in sorted(seeds):
+        if runs and v == runs[-1][1] + 1:
+            runs[-1][1] = v
+        else:
+            runs.append([v, v])
+    return ", ".join(f"{a}" if a == b else f"{a}–{b}" for a, b in runs) or "none"
 
 
 def _rel(p: Path) -> str:

@@ -208,7 +208,8 @@ def test_results_do_not_depend_on_jobs_or_order(tiny_run, tmp_path):
     text = (cmp_dir / "report.md").read_text()
     assert "| tiny:ref | tiny:pt |" in text and "## Comparisons between settings" in text
     assert cli_main(["report", str(out1), str(out2), "--summary", str(tmp_path / "results.md")]) == 0
-    assert "| ref | 2 |" in (tmp_path / "results.md").read_text()
+    summary = (tmp_path / "results.md").read_text()
+    assert "| ref | 2 |" in summary and "Seeds 0–1." in summary  # each experiment says which seeds
 
 
 @pytest.mark.slow
