@@ -40,6 +40,7 @@ class AgentConfig:
     goto_max_steps: int = 30  # step limit of one go-to
     goto_min_p: float = 0.25  # believed reachable when the greedy path succeeds with at least this
     goto_widen: bool = False  # G1: each failed go-to attempt at s->g doubles that attempt's search radius (max 1)
+    goto_retry: bool = False  # G2: go-to plans a failed attempt as a retry from s_i (L6b's Q), learning unchanged
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -72,6 +73,8 @@ class AgentConfig:
             ("edge_use", self.edge_use in EDGE_USES, f"one of {EDGE_USES}"),
             ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
+            ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
+             "False with transition_model 'full' (the full model plans where failures lead)"),
         ]
         for name, ok, what in checks:
             if not ok:
@@ -305,7 +308,7 @@ class Agent:
         if not isinstance(steps, int) or steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         target = int(target)
-        v, q = self.planner.goto_values(target)
+        v, q = self.planner.goto_values(target, retry=self.config.goto_retry)
         self._goto_q = q
         reach = self.planner.reach_probability(target, q, horizon=steps)
         visited = bool(self.visits[target] > 0)

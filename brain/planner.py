@@ -270,7 +270,8 @@ class Planner:
         acc = np.bincount(self.fo_edge, weights=self.fo_cnt * v[self.fo_dst], minlength=len(tot))
         return np.divide(acc, tot, out=np.zeros_like(acc), where=tot > 0)
 
-    def solve(self, reward: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    def solve(self, reward: np.ndarray, v0: np.ndarray,
+              fail_value: str | None = None) -> tuple[np.ndarray, np.ndarray, int]:
         """Value iteration on eq 2.2, warm-started from v0.
 
         Q(s_i, s_g) = P(s_i, s_g) (R(s_i, s_g) + gamma V(s_g)): a failure contributes nothing in
@@ -280,7 +281,7 @@ class Planner:
         """
         p = self.p_success()
         allowed = self.init
-        stay = self.model == "success" and self.fail_value == "stay"
+        stay = self.model == "success" and (fail_value or self.fail_value) == "stay"
         full = self.model == "full"
         gamma, dst, starts, tol = self.gamma, self.dst, self.starts, self.vi_tol
         # The sweep below is q = p (R + gamma V(s_g)), then blocked actions -> -inf and V = the
@@ -334,10 +335,14 @@ class Planner:
         pick = best[0] if len(best) == 1 else best[rng.integers(len(best))]
         return int(self.dst[acts[pick]])
 
-    def goto_values(self, target: int) -> tuple[np.ndarray, np.ndarray]:
-        """Section 3.2.5: the only reward is arriving at the target; P is the learned P_SA."""
+    def goto_values(self, target: int, retry: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Section 3.2.5: the only reward is arriving at the target; P is the learned P_SA.
+
+        ``retry`` (G2): a failed attempt keeps gamma V(s_i), as L6b's ``fail_value="stay"``,
+        for this plan only: the go-to values a transition with the retries it may take.
+        """
         reward = (self.dst == target).astype(float)
-        v, q, _ = self.solve(reward, np.zeros(self.space.n))
+        v, q, _ = self.solve(reward, np.zeros(self.space.n), fail_value="stay" if retry else None)
         return v, q
 
     def reach_probability(self, target: int, q: np.ndarray, horizon: int) -> np.ndarray:

@@ -195,10 +195,10 @@ class Session:
 
 
 # ----------------------------------------------------------------------------- loading
-GOTO_OVERRIDES = ("goto_explore", "goto_widen")  # AgentConfig fields that only go-to reads
+GOTO_OVERRIDES = ("goto_explore", "goto_widen", "goto_retry")  # AgentConfig fields that only go-to reads
 # The names of go-to settings an evaluation may use instead of the brain's own: `curiosom
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
-GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True)}
+GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True)}
 
 
 def goto_overrides(names: list[str]) -> dict[str, Any]:
@@ -531,6 +531,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)")
     p.add_argument("--goto-widen", action="store_true",
                    help="G1: each failed go-to attempt at s->g doubles that attempt's search radius (goto_widen=True)")
+    p.add_argument("--goto-retry", action="store_true",
+                   help="G2: go-to plans a failed attempt as a retry from where it started (goto_retry=True)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -15,7 +15,8 @@ from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
 
 DEFAULT_LEARNER = "thesis"  # what `curiosom run` and `curiosom train` use without --learner
-_FLAGS = ("edge_postures", "edge_threshold", "edge_use", "sa_mass", "decay_start", "ts_init", "fail_value", "goto_widen")
+_FLAGS = ("edge_postures", "edge_threshold", "edge_use", "sa_mass", "decay_start", "ts_init", "fail_value", "goto_widen",
+          "goto_retry")
 
 
 def _threshold(text: str) -> float:
@@ -49,6 +50,8 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="L6: 'stay' keeps gamma V(s_i) for a failure in Q")
     g.add_argument("--goto-widen", action="store_true", default=None,
                    help="G1: a failed go-to attempt doubles the search radius of its retry")
+    g.add_argument("--goto-retry", action="store_true", default=None,
+                   help="G2: go-to plans a failed attempt as a retry from where it started (learning unchanged)")
 
 
 def add_tilt_axes_argument(p: argparse.ArgumentParser) -> None:

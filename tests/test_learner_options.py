@@ -286,3 +286,37 @@ def test_sa_mass_conversion_keeps_every_node_mass():
     h, arr = thesis.to_state()
     conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, sa_mass=True, edge_postures=True))
     assert np.allclose(conv.som.m, thesis.som.m) and np.array_equal(conv.edges.m, np.zeros(conv.space.m))
+
+
+# -- G2: go-to plans its retries ---------------------------------------------------------------
+@pytest.mark.parametrize("retry,first", [(False, "via"), (True, "direct")])
+def test_goto_retry_plans_a_failed_attempt_as_a_retry(retry, first):
+    """From 12 to a neighbour t: directly at P = 0.5, or through a common neighbour m at P = 1
+    then 0.9. The thesis's go-to values a failure at nothing and goes round (0.5 against
+    gamma * 0.9); G2 values it as a retry from 12, where 0.5 / (1 - 0.5 gamma) wins."""
+    cfg = AgentConfig(dim_x=3, goto_retry=retry)
+    a = agent_at(cfg, 12)
+    sp, pl = a.space, a.planner
+    t = int(pl.dst[sp.actions(12)[0]])
+    m = next(int(pl.dst[e]) for e in sp.actions(12) if int(pl.dst[e]) != t
+             and any(int(pl.dst[f]) == t for f in sp.actions(int(pl.dst[e]))))
+    pl.init[:], pl.succ[:], pl.fail[:] = True, 0.0, 20.0  # every other transition known to fail
+    for (s, g), (k, n) in {(12, t): (10, 10), (12, m): (20, 0), (m, t): (18, 2)}.items():
+        e = sp.edge(s, g)
+        pl.init[e], pl.succ[e], pl.fail[e] = True, float(k), float(n)
+    a.visits[t] = 1
+    a.pending = None
+    a.start_goto(t, max_steps=10)
+    res = a.step(np.zeros(3), sp.g[12])
+    assert res.next_goal == (t if first == "direct" else m)
+    # the learning planner's own values are untouched, and G2's are L6b's solve of the go-to reward
+    q_stay = Planner(sp, gamma=cfg.gamma, fail_value="stay")
+    for k in ("init", "succ", "fail"):
+        setattr(q_stay, k, getattr(pl, k).copy())
+    want = q_stay.goto_values(t)[1] if retry else pl.goto_values(t)[1]
+    assert np.array_equal(a._goto_q, want)
+
+
+def test_goto_retry_is_refused_with_the_full_model():
+    with pytest.raises(ValueError, match="goto_retry"):
+        AgentConfig(goto_retry=True, transition_model="full")
