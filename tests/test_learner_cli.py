@@ -75,7 +75,9 @@ def test_option_flags_and_their_bad_values(tmp_path: Path, capsys):
     assert exc.value.code == 2 and "--learner" in capsys.readouterr().err
     _one_error_line(_train(capsys, tmp_path / "c", "--fail-value", "stay", "--transition-model", "full"),
                     "full model already")
-    assert not any((tmp_path / d).exists() for d in "abc")
+    _one_error_line(_train(capsys, tmp_path / "d", "--goto-retry", "--transition-model", "full"),
+                    "goto_retry")
+    assert not any((tmp_path / d).exists() for d in "abcd")
 
 
 def _parse(*argv: str) -> argparse.Namespace:
@@ -90,6 +92,7 @@ def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     merged = with_learner(s, _parse("--learner", "extended", "--chooser", "ra")).agent
     assert merged == {**PRESETS["extended"], "chooser": "ra"}  # the flags win over [agent]
     assert learner_options(_parse("--decay-start")) == {"decay_start": True}
+    assert learner_options(_parse("--goto-retry")) == {"goto_retry": True}
     assert learner_options(_parse("--edge-postures", "--edge-use", "goto")) == {"edge_postures": True,
                                                                                 "edge_use": "goto"}
 
