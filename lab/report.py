@@ -230,7 +230,7 @@ def verdict(c: dict[str, Any]) -> str:
     if c["p"] >= ALPHA:
         if c.get("paired"):
             floor = min(1.0, 2.0 / 2 ** c["n"][0])
-            extra = (f" ({c['up']} up, {c['down']} down, {c['zeros']} tied"
+            extra = (f" ({c['a']} higher on {c['up']}, {c['b']} on {c['down']}, {c['zeros']} tied"
                      + (f"; with {c['n'][0]} pairs no outcome could give p below {floor:.2f})" if floor >= ALPHA else ")"))
         else:
             floor = smallest_p(*c["n"])
