@@ -185,7 +185,8 @@ def comparisons(settings: list[SettingData]) -> list[dict[str, Any]]:
                 continue
             fresh = not a.spec.get("continue") and not b.spec.get("continue")
             metrics: list[tuple[str, list, list]] = []
-            if fresh:
+            # an evaluate-only setting's states are its source's: their rows would repeat the sources'
+            if fresh and not a.evaluates and not b.evaluates:
                 for p in (100, 1000):
                     va, vb = [visited_at(c, p) for c in a.cells], [visited_at(c, p) for c in b.cells]
                     if any(v is not None for v in va) and any(v is not None for v in vb):

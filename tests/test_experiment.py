@@ -462,3 +462,23 @@ def test_evaluate_only_cells_are_reused_by_their_work_and_skipped_when_their_bra
     res = run_experiment(exp, second, progress=False, reuse=[first])
     assert res["cells"] == 1  # only pt-widen's go-to changed; every other cell's work is in `first`
     assert json.loads((second / "cells/pt-widen/seed-0/cell.json").read_text())["evals"]["4"]["goto_explore"] is False
+
+
+def test_states_are_compared_between_trained_settings_only():
+    """An evaluate-only setting's states are its source's: comparing them again would repeat rows."""
+    from lab.report import SettingData, comparisons
+
+    def cell(seed, shift):
+        its = list(range(0, 1001))
+        return {"seed": seed, "curve": {"iteration": its, "visited_states": [min(25, i // 40 + shift) for i in its]},
+                "evals": {"1000": {"directions": {"back->right": {"rate": 0.1 * shift}}}}}
+
+    def setting(name, shift, evaluate=None):
+        spec = {"name": name, "eval_at": [1000], **({"evaluate": evaluate} if evaluate else {})}
+        return SettingData(name, spec, cells=[cell(s, shift + s % 2) for s in range(4)])
+
+    comps = comparisons([setting("a", 1), setting("b", 3), setting("b-10", 3, evaluate="b")])
+    rows = {(c["a"], c["b"], c["metric"].split(" by ")[0].split(" at ")[0]) for c in comps}
+    assert ("a", "b", "states visited") in rows and ("a", "b", "mean go-to success") in rows
+    assert ("a", "b-10", "mean go-to success") in rows and ("b", "b-10", "mean go-to success") in rows
+    assert not any(m == "states visited" and "b-10" in (x, y) for x, y, m in rows)
