@@ -195,10 +195,10 @@ class Session:
 
 
 # ----------------------------------------------------------------------------- loading
-GOTO_OVERRIDES = ("goto_explore", "goto_widen", "goto_retry")  # AgentConfig fields that only go-to reads
 # The names of go-to settings an evaluation may use instead of the brain's own: `curiosom
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True)}
+GOTO_OVERRIDES = tuple(f for f, _ in GOTO_FLAGS.values())  # AgentConfig fields that only go-to reads
 
 
 def goto_overrides(names: list[str]) -> dict[str, Any]:

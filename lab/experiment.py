@@ -234,18 +234,23 @@ def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "exper
         compare = merged.get("compare", [])
         settings.append(Setting(
             name=name, command=command, options=options, iterations=iterations, eval_at=sorted(set(eval_at)),
-            trials=_positive_int(merged.get("trials", DEFAULT_TRIALS), f"{where}: setting {name}: trials"),
-            trials_intermediate=_positive_int(merged.get("trials_intermediate", DEFAULT_TRIALS_INTERMEDIATE),
-                                              f"{where}: setting {name}: trials_intermediate"),
             continue_from=cont, regain=list(regain), note=str(merged.get("note", "")), compare=list(compare),
-            eval_max_steps=(None if merged.get("eval_max_steps") is None else _positive_int(
-                merged["eval_max_steps"], f"{where}: setting {name}: eval_max_steps")), eval_goto=goto))
+            eval_goto=goto, **_evaluation_fields(merged, f"{where}: setting {name}")))
     exp = Experiment(name=str(data.get("name", default_name)), title=str(data.get("title", "")),
                      section=str(data.get("section", "")), description=str(data.get("description", "")),
                      seeds=seeds, settings=settings, source=source)
     for s in exp.settings:
         check_options(s, where)
     return exp
+
+
+def _evaluation_fields(merged: dict[str, Any], what: str) -> dict[str, Any]:
+    """trials, trials_intermediate and eval_max_steps of a setting, checked."""
+    steps = merged.get("eval_max_steps")
+    return {"trials": _positive_int(merged.get("trials", DEFAULT_TRIALS), f"{what}: trials"),
+            "trials_intermediate": _positive_int(merged.get("trials_intermediate", DEFAULT_TRIALS_INTERMEDIATE),
+                                                 f"{what}: trials_intermediate"),
+            "eval_max_steps": None if steps is None else _positive_int(steps, f"{what}: eval_max_steps")}
 
 
 def _eval_goto(value: Any, what: str) -> list[str]:
@@ -276,13 +281,8 @@ def _evaluate_setting(s: dict[str, Any], merged: dict[str, Any], before: list[Se
                        f"{src.eval_at}, got {eval_at!r}")
     return Setting(
         name=name, options={}, iterations=src.iterations, eval_at=sorted(set(eval_at)),
-        trials=_positive_int(merged.get("trials", DEFAULT_TRIALS), f"{where}: setting {name}: trials"),
-        trials_intermediate=_positive_int(merged.get("trials_intermediate", DEFAULT_TRIALS_INTERMEDIATE),
-                                          f"{where}: setting {name}: trials_intermediate"),
         continue_from=src.continue_from, note=str(merged.get("note", "")),
-        eval_max_steps=(None if merged.get("eval_max_steps") is None else _positive_int(
-            merged["eval_max_steps"], f"{where}: setting {name}: eval_max_steps")),
-        evaluate_from=src_name, eval_goto=goto)
+        evaluate_from=src_name, eval_goto=goto, **_evaluation_fields(merged, f"{where}: setting {name}"))
 
 
 def check_options(s: Setting, where: str) -> argparse.Namespace:
@@ -598,9 +598,10 @@ def _fork_child(task: dict[str, Any], parent_brain: bytes | None, path: str) -> 
     os.replace(path + ".tmp", path)
 
 
-def _failed_payload(cell: Cell, error: str) -> dict[str, Any]:
-    """What a backend stores for a cell whose worker never returned (it is reported, not rerun)."""
-    return {"result": {"setting": cell.setting.name, "seed": cell.seed, "status": "failed",
+def _failed_payload(cell: Cell, error: str, status: str = "failed") -> dict[str, Any]:
+    """What is stored for a cell that never ran to its end (it is reported, not rerun): its
+    worker never returned, its input was missing, or ("skipped") the cell it needs failed."""
+    return {"result": {"setting": cell.setting.name, "seed": cell.seed, "status": status,
                        "error": error, "times": {}}, "files": {}}
 
 
@@ -827,6 +828,15 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
             return "wait"
         return "ok" if cell_status(out, *pk) == "ok" else "failed"
 
+    def not_run(c: Cell, payload: dict[str, Any]) -> None:
+        """A pending cell that will not run: stored as failed or skipped, and reported."""
+        pending.remove(c)
+        blocked.add(c.key)
+        res = store_cell(out, payload)
+        failed.append(f"{c.setting.name} seed {c.seed}")
+        bar.update(1)
+        bar.write(_cell_line(res), file=stream)
+
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
     try:
         while pending or be.running:
@@ -842,27 +852,15 @@ def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "lo
                         elif c.setting.continue_from:
                             brain = (cell_dir(out, c.setting.continue_from, c.seed) / "brain.npz").read_bytes()
                     except (OSError, KeyError, ValueError) as exc:  # e.g. a reused cell without kept checkpoints
-                        pending.remove(c)
-                        blocked.add(c.key)
-                        res = store_cell(out, _failed_payload(c, f"its input is missing: {type(exc).__name__}: "
-                                                                 f"{' '.join(str(exc).split())[:300]}"))
-                        failed.append(f"{c.setting.name} seed {c.seed}")
-                        bar.update(1)
-                        bar.write(_cell_line(res), file=stream)
+                        not_run(c, _failed_payload(c, f"its input is missing: {type(exc).__name__}: "
+                                                      f"{' '.join(str(exc).split())[:300]}"))
                         continue
                     be.submit(c, cell_task(exp, c.setting, c.seed), brain)
                     pending.remove(c)
                 elif st == "failed":
-                    pending.remove(c)
-                    blocked.add(c.key)
                     how = (f"evaluates {c.setting.evaluate_from}" if c.setting.evaluate_from
                            else f"continues {c.setting.continue_from}")
-                    res = store_cell(out, {"result": {"setting": c.setting.name, "seed": c.seed, "status": "skipped",
-                                                      "error": f"{how} seed {c.seed}, which failed", "times": {}},
-                                           "files": {}})
-                    failed.append(f"{c.setting.name} seed {c.seed}")
-                    bar.update(1)
-                    bar.write(_cell_line(res), file=stream)
+                    not_run(c, _failed_payload(c, f"{how} seed {c.seed}, which failed", status="skipped"))
             for c, payload in be.wait(timeout=1.0):
                 res = store_cell(out, payload)
                 if res["status"] != "ok":

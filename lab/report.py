@@ -147,12 +147,15 @@ def goto_table(sd: SettingData, point: int) -> dict[str, Any]:
 def compare(a: list[float | None], b: list[float | None]) -> dict[str, Any]:
     mw = mann_whitney(a, b)
     delta = cliffs_delta(a, b)
-    xa = [v for v in a if v is not None]
-    xb = [v for v in b if v is not None]
-    return {"n": [len(xa), len(xb)], "median": [float(np.median(xa)) if xa else None, float(np.median(xb)) if xb else None],
-            "mean": [float(np.mean(xa)) if xa else None, float(np.mean(xb)) if xb else None],
+    return {**_sizes([v for v in a if v is not None], [v for v in b if v is not None]),
             "u": mw["u"], "p": mw["p"], "method": mw["method"], "cliffs_delta": delta, "effect": effect_words(delta),
             "detectable": detectable(a, b)}
+
+
+def _sizes(xa: list[float], xb: list[float]) -> dict[str, Any]:
+    """n, median and mean of the two samples a comparison tests."""
+    return {"n": [len(xa), len(xb)], "median": [float(np.median(xa)) if xa else None, float(np.median(xb)) if xb else None],
+            "mean": [float(np.mean(xa)) if xa else None, float(np.mean(xb)) if xb else None]}
 
 
 def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str, Any]:
@@ -163,11 +166,8 @@ def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str
     xa = [mean_goto(by_a[s], pa) for s in seeds]
     xb = [mean_goto(by_b[s], pb) for s in seeds]
     w = wilcoxon(xa, xb)
-    ka = [v for v, u in zip(xa, xb) if v is not None and u is not None]
-    kb = [u for v, u in zip(xa, xb) if v is not None and u is not None]
-    return {"n": [len(ka), len(kb)], "median": [float(np.median(ka)) if ka else None, float(np.median(kb)) if kb else None],
-            "mean": [float(np.mean(ka)) if ka else None, float(np.mean(kb)) if kb else None],
-            "u": w["w"], "p": w["p"], "method": f"paired, {w['method']}", "cliffs_delta": w["r"],
+    both = [(v, u) for v, u in zip(xa, xb) if v is not None and u is not None]
+    return {**_sizes([v for v, _ in both], [u for _, u in both]), "u": w["w"], "p": w["p"], "method": f"paired, {w['method']}", "cliffs_delta": w["r"],
             "effect": effect_words(w["r"]), "detectable": detectable(xa, xb, paired=True), "paired": True,
             "up": w["up"], "down": w["down"], "zeros": w["zeros"], "seeds": seeds}
 
