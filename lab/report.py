@@ -19,13 +19,16 @@ from typing import Any
 import numpy as np
 
 from lab.evaluate import ROWS, SYMBOL, table_cells
-from lab.stats import bootstrap_band, bootstrap_ci, cliffs_delta, detectable, effect_words, mann_whitney, wilcoxon
+from lab.stats import (bootstrap_band, bootstrap_ci, cliffs_delta, detectable, effect_words, fisher_exact, mann_whitney,
+                       wilcoxon)
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
 STATE_POINTS = (100, 500, 1000, 2000)
 CURVE_POINTS = 250  # iterations per setting kept in results.json "curves" (the dashboard's --compare)
 THRESHOLD = 0.5
 ALPHA = 0.05
+DRIFT_HIGH, DRIFT_LOW = 0.8, 0.5  # issue 12: no direction at >= 0.8 when a run is continued may fall below 0.5
+BODY_OPTIONS = ("remove-arm", "model", "tilt-axes", "t-move", "t-rest")  # a continuation with one changes the body
 SHORT = {"back<->right": "right", "back<->left": "left", "back<->belly": "belly", "rotate cw<->ccw": "roll",
          "back->sitting": "sit", "back->standing": "stand"}
 COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
@@ -561,6 +564,75 @@ def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list
                         "failures not believed", "per direction (failed believed / not)"], rows), ""]
 
 
+def drift_pairs(source: SettingData, cont: SettingData) -> dict[str, Any]:
+    """The (seed, direction) pairs at >= DRIFT_HIGH at the source's last point, and those of them
+    that fall below DRIFT_LOW at any evaluation point of the continuation (same seed)."""
+    last = max((int(k) for c in source.cells for k in (c.get("evals") or {})), default=None)
+    later = {c["seed"]: c for c in cont.cells}
+    per_seed: dict[int, list[int]] = {}
+    fell: list[dict[str, Any]] = []
+    for c in source.cells:
+        nxt = later.get(c["seed"])
+        if last is None or nxt is None:
+            continue
+        counts = per_seed.setdefault(c["seed"], [0, 0])
+        points = sorted(int(p) for p in (nxt.get("evals") or {}))
+        for d, r in direction_rates(c, last).items():
+            if r is None or r < DRIFT_HIGH:
+                continue
+            counts[0] += 1
+            lows = [p for p in points if (direction_rates(nxt, p).get(d) is not None
+                                          and direction_rates(nxt, p)[d] < DRIFT_LOW)]
+            if lows:
+                counts[1] += 1
+                fell.append({"seed": c["seed"], "direction": d, "first_below_at": lows[0]})
+    return {"point": last, "high": sum(v[0] for v in per_seed.values()), "fell": len(fell),
+            "per_seed": {str(k): {"high": v[0], "fell": v[1]} for k, v in per_seed.items()}, "pairs_fell": fell}
+
+
+def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Issue 12's drift target for every continuation on the same body (after a removed arm a
+    fall is the loss, not drift: Experiment 3's regain table reads those)."""
+    by_name = {s.name: s for s in settings}
+    found: list[tuple[SettingData, SettingData, dict[str, Any]]] = []
+    for sd in settings:
+        src_name = sd.spec.get("continue")
+        if not src_name or not sd.cells or any(k in (sd.spec.get("options") or {}) for k in BODY_OPTIONS):
+            continue
+        src = by_name.get(sd.name[:len(sd.name) - len(sd.spec["name"])] + src_name)
+        if src is None or not src.cells:
+            continue
+        d = drift_pairs(src, sd)
+        results.setdefault(sd.name, {})["drift"] = d
+        found.append((src, sd, d))
+    if not found:
+        return []
+    rows = []
+    for src, sd, d in found:
+        per_seed = ", ".join(f"{k}: {v['fell']}/{v['high']}" for k, v in d["per_seed"].items())
+        names = ", ".join(f"{f['direction']} (seed {f['seed']}, at {f['first_below_at']})" for f in d["pairs_fell"]) or "none"
+        share = f"{d['fell'] / d['high']:.2f}" if d["high"] else "–"
+        rows.append([sd.name, src.name, str(d["point"]), str(d["high"]), str(d["fell"]), share,
+                     "met" if d["high"] and not d["fell"] else "missed" if d["fell"] else "–", per_seed, names])
+    lines = ["## Drift over the continued run", "",
+             f"A (seed, direction) pair is *high* when its go-to success at the source's last point is ≥ {DRIFT_HIGH}; it "
+             f"*falls* when, at any evaluation point of the continuation, it is below {DRIFT_LOW} (issue 12's drift "
+             "target: none falls). Points of the continuation count from where it started.", "",
+             *_md_table(["continuation", "source", "source's point", "high pairs", "fell later", "share fell", "target",
+                         "per seed (fell / high)", "pairs that fell (first point below)"], rows), ""]
+    pairs = [(a, b) for i, a in enumerate(found) for b in found[i + 1:]]
+    if pairs:
+        lines += ["Shares of fallen pairs compared with the two-sided Fisher exact test over pairs. It treats the "
+                  "pairs as independent, which pairs of one seed are not, so it is a planning figure.", ""]
+        for (_, a, da), (_, b, db) in pairs:
+            p = fisher_exact(da["fell"], da["high"] - da["fell"], db["fell"], db["high"] - db["fell"])
+            results[a.name].setdefault("drift_vs", {})[b.name] = p
+            lines.append(f"- {a.name} vs {b.name}: {da['fell']} of {da['high']} against {db['fell']} of {db['high']} "
+                         f"fell, p = {fmt_p(p)}.")
+        lines.append("")
+    return lines
+
+
 def _thesis_symbol(text: str) -> str:
     if not text:
         return ""
@@ -693,6 +765,7 @@ def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
     lines += goto_section(exp_name if len(dirs) == 1 else "", settings, rows_data, results)
     lines += belief_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
+    lines += drift_section(settings, results)
     lines += unit_section(settings, results)
     comps = comparisons(settings)
     lines += comparison_section(comps)

@@ -203,6 +203,20 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def fisher_exact(a: int, b: int, c: int, d: int) -> float:
+    """Two-sided Fisher exact test of the 2 x 2 table [[a, b], [c, d]]: the sum of the
+    hypergeometric probabilities (margins fixed) of every table no more likely than the one seen."""
+    if min(a, b, c, d) < 0:
+        raise ValueError("a 2 x 2 table holds counts >= 0")
+    row, col, n = a + b, a + c, a + b + c + d
+    if n == 0:
+        return 1.0
+    lo, hi = max(0, col - (n - row)), min(row, col)
+    probs = {k: math.comb(col, k) * math.comb(n - col, row - k) / math.comb(n, row) for k in range(lo, hi + 1)}
+    seen = probs[a]
+    return float(min(1.0, sum(q for q in probs.values() if q <= seen * (1 + 1e-9))))
+
+
 def effect_words(delta: float | None) -> str:
     """Romano et al.'s customary thresholds for |Cliff's delta|."""
     if delta is None:

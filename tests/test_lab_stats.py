@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from lab.stats import bootstrap_ci, cliffs_delta, mann_whitney, rankdata, wilcoxon, wilson
+from lab.stats import bootstrap_ci, cliffs_delta, fisher_exact, mann_whitney, rankdata, wilcoxon, wilson
 
 
 def brute_force_p(x: list[float], y: list[float]) -> float:
@@ -135,3 +135,34 @@ def test_detectable_difference_follows_the_textbook_formula():
     # more seeds: a smaller difference is detectable (by sqrt(n), with the same spread)
     assert detectable(a * 4, b * 4) < detectable(a, b)
     assert detectable([0.5], [0.1, 0.2]) is None and detectable([1, 1], [1, 1]) is None
+
+
+def test_fisher_exact_gives_the_textbook_values():
+    # Fisher's tea-tasting table, and Agresti's 2 x 2 example ([[1, 9], [11, 3]], two-sided 0.002759)
+    assert fisher_exact(3, 1, 1, 3) == pytest.approx(34 / 70)
+    assert fisher_exact(1, 9, 11, 3) == pytest.approx(0.0027594562, rel=1e-8)
+    assert fisher_exact(0, 0, 0, 5) == 1.0 and fisher_exact(0, 0, 0, 0) == 1.0
+
+
+@pytest.mark.parametrize("t", [(0, 7, 19, 0), (2, 3, 4, 5), (5, 0, 0, 5), (1, 4, 6, 2)])
+def test_fisher_exact_matches_enumeration_and_is_symmetric(t):
+    a, b, c, d = t
+    row, col, n = a + b, a + c, a + b + c + d
+    # every table with these margins, by brute force over which of the n items are in row 1 and column 1
+    items = [(1, 1)] * a + [(1, 0)] * b + [(0, 1)] * c + [(0, 0)] * d
+    cols = [x[1] for x in items]
+    counts: dict[int, int] = {}
+    for rows in itertools.combinations(range(n), row):
+        k = sum(cols[i] for i in rows)
+        counts[k] = counts.get(k, 0) + 1
+    total = sum(counts.values())
+    seen = counts[a]
+    want = sum(v for v in counts.values() if v <= seen) / total
+    assert fisher_exact(a, b, c, d) == pytest.approx(want)
+    assert fisher_exact(c, d, a, b) == pytest.approx(want) and fisher_exact(a, c, b, d) == pytest.approx(want)
+    assert col == sum(cols)
+
+
+def test_fisher_exact_refuses_negative_counts():
+    with pytest.raises(ValueError, match="counts"):
+        fisher_exact(-1, 2, 3, 4)
