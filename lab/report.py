@@ -879,6 +879,13 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                 lines.append(f"- {c['a']} vs {c['b']}, {c['metric']}: {fmt(c['mean'][0])} vs {fmt(c['mean'][1])}, "
                              f"p = {fmt_p(c['p'])}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")
             lines.append("")
+        drift: dict[str, Any] = {}
+        drift_section(settings, drift)
+        if drift:
+            lines += [f"Drift (pairs at ≥ {DRIFT_HIGH} at the source's last point that fall below {DRIFT_LOW} later; "
+                      "the target is none):", ""]
+            lines += [f"- {name}: {v['drift']['fell']} of {v['drift']['high']} fell." for name, v in drift.items()]
+            lines.append("")
         tl = timing(settings)
         lines += ["Time per cell:", "", *tl[4:]]
     if bench:

@@ -485,25 +485,34 @@ def test_states_are_compared_between_trained_settings_only():
 
 
 def test_drift_counts_high_pairs_that_fall_in_the_continuation_only_on_the_same_body():
+    _drift_settings()
+
+
+def _drift_settings():
     """Issue 12's drift target: a (seed, direction) at >= 0.8 at the source's last point that is
     below 0.5 at any point of the continuation falls; a continuation without an arm is not drift."""
     from lab.report import SettingData, drift_section
 
     def cell(seed, evals):
-        return {"seed": seed, "evals": {str(p): {"directions": {d: {"rate": r} for d, r in rates.items()}}
+        return {"seed": seed, "evals": {str(p): {"trials": 3, "directions": {d: {"rate": r} for d, r in rates.items()}}
                                         for p, rates in evals.items()}}
 
     src = SettingData("ref", {"name": "ref", "eval_at": [1000, 2000]}, cells=[
         cell(0, {1000: {"a": 0.0, "b": 0.0}, 2000: {"a": 1.0, "b": 0.8, "c": 0.7}}),
         cell(1, {1000: {"a": 1.0}, 2000: {"a": 0.5, "b": 1.0, "c": None}})])
-    long = SettingData("long", {"name": "long", "continue": "ref", "options": {}}, cells=[
+    long = SettingData("long", {"name": "long", "continue": "ref", "options": {}, "eval_at": [1500, 3500]}, cells=[
         cell(0, {1500: {"a": 0.4, "b": 1.0, "c": 0.0}, 3500: {"a": 1.0, "b": 0.5}}),
         cell(1, {1500: {"a": 0.0, "b": 0.6}, 3500: {"b": 0.49}})])
-    pt = SettingData("PT", {"name": "PT", "continue": "ref", "options": {"remove-arm": "left"}}, cells=long.cells)
-    same = SettingData("same", {"name": "same", "continue": "ref", "options": {}}, cells=[
+    pt = SettingData("PT", {"name": "PT", "continue": "ref", "options": {"remove-arm": "left"}, "eval_at": [1500, 3500]}, cells=long.cells)
+    same = SettingData("same", {"name": "same", "continue": "ref", "options": {}, "eval_at": [3500]}, cells=[
         cell(0, {3500: {"a": 1.0, "b": 1.0}}), cell(1, {3500: {"b": 0.9}})])
     results: dict = {}
     lines = drift_section([src, long, pt, same], results)
+    _check_drift(results, lines)
+    return src, long, pt, same
+
+
+def _check_drift(results, lines):
     d = results["long"]["drift"]
     # high at 2,000: (0, a), (0, b), (1, b); c at 0.7 is not high, and seed 1's a at 0.5 is not either
     assert d["point"] == 2000 and d["high"] == 3 and d["fell"] == 2
@@ -515,3 +524,14 @@ def test_drift_counts_high_pairs_that_fall_in_the_continuation_only_on_the_same_
     text = "\n".join(lines)
     assert "| long | ref | 2000 | 3 | 2 | 0.67 | missed |" in text and "| same | ref | 2000 | 3 | 0 | 0.00 | met |" in text
     assert "long vs same: 2 of 3 against 0 of 3 fell, p = 0.400." in text
+
+
+def test_the_summary_gives_each_continuation_its_drift(monkeypatch, tmp_path):
+    import lab.report as report
+
+    settings = _drift_settings()
+    spec = {"name": "d", "title": "drift", "seeds": [0, 1], "runs": []}
+    monkeypatch.setattr(report, "load_experiment", lambda d, prefix="": (spec, list(settings)))
+    monkeypatch.setattr(report, "timing", lambda s: [""] * 4)
+    text = report.summary_markdown([tmp_path])
+    assert "- long: 2 of 3 fell." in text and "- same: 0 of 3 fell." in text and "- PT:" not in text
