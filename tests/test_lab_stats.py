@@ -147,8 +147,8 @@ def test_fisher_exact_gives_the_textbook_values():
 @pytest.mark.parametrize("t", [(0, 7, 19, 0), (2, 3, 4, 5), (5, 0, 0, 5), (1, 4, 6, 2)])
 def test_fisher_exact_matches_enumeration_and_is_symmetric(t):
     a, b, c, d = t
-    row, col, n = a + b, a + c, a + b + c + d
-    # every table with these margins, by brute force over which of the n items are in row 1 and column 1
+    row, n = a + b, a + b + c + d
+    # every table with these margins, by brute force: each choice of which `row` of the n items form row 1
     items = [(1, 1)] * a + [(1, 0)] * b + [(0, 1)] * c + [(0, 0)] * d
     cols = [x[1] for x in items]
     counts: dict[int, int] = {}
@@ -160,7 +160,6 @@ def test_fisher_exact_matches_enumeration_and_is_symmetric(t):
     want = sum(v for v in counts.values() if v <= seen) / total
     assert fisher_exact(a, b, c, d) == pytest.approx(want)
     assert fisher_exact(c, d, a, b) == pytest.approx(want) and fisher_exact(a, c, b, d) == pytest.approx(want)
-    assert col == sum(cols)
 
 
 def test_fisher_exact_refuses_negative_counts():
