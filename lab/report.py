@@ -59,11 +59,15 @@ class SettingData:
         return self.spec.get("evaluate")
 
     @property
+    def prefix(self) -> str:
+        """``experiment:`` when several experiments are compared together, else empty."""
+        return self.name[:len(self.name) - len(self.spec["name"])]
+
+    @property
     def brains(self) -> str:
         """The setting that trained this setting's brains: two settings with the same are paired by seed.
         Prefixed like ``name``, so settings of two experiments compared together are never paired."""
-        prefix = self.name[:len(self.name) - len(self.spec["name"])]
-        return prefix + (self.evaluates or self.spec["name"])
+        return self.prefix + (self.evaluates or self.spec["name"])
 
 
 def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[SettingData]]:
@@ -567,22 +571,21 @@ def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list
 def drift_pairs(source: SettingData, cont: SettingData) -> dict[str, Any]:
     """The (seed, direction) pairs at >= DRIFT_HIGH at the source's last point, and those of them
     that fall below DRIFT_LOW at any evaluation point of the continuation (same seed)."""
-    last = max((int(k) for c in source.cells for k in (c.get("evals") or {})), default=None)
+    last = source.spec["eval_at"][-1]
     later = {c["seed"]: c for c in cont.cells}
     per_seed: dict[int, list[int]] = {}
     fell: list[dict[str, Any]] = []
     for c in source.cells:
         nxt = later.get(c["seed"])
-        if last is None or nxt is None:
+        if nxt is None:
             continue
         counts = per_seed.setdefault(c["seed"], [0, 0])
-        points = sorted(int(p) for p in (nxt.get("evals") or {}))
+        rates_later = [(p, direction_rates(nxt, p)) for p in sorted(int(k) for k in (nxt.get("evals") or {}))]
         for d, r in direction_rates(c, last).items():
             if r is None or r < DRIFT_HIGH:
                 continue
             counts[0] += 1
-            lows = [p for p in points if (direction_rates(nxt, p).get(d) is not None
-                                          and direction_rates(nxt, p)[d] < DRIFT_LOW)]
+            lows = [p for p, rates in rates_later if rates.get(d) is not None and rates[d] < DRIFT_LOW]
             if lows:
                 counts[1] += 1
                 fell.append({"seed": c["seed"], "direction": d, "first_below_at": lows[0]})
@@ -590,25 +593,28 @@ def drift_pairs(source: SettingData, cont: SettingData) -> dict[str, Any]:
             "per_seed": {str(k): {"high": v[0], "fell": v[1]} for k, v in per_seed.items()}, "pairs_fell": fell}
 
 
-def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
-    """Issue 12's drift target for every continuation on the same body (after a removed arm a
-    fall is the loss, not drift: Experiment 3's regain table reads those)."""
+def drifts(settings: list[SettingData]) -> list[tuple[SettingData, SettingData, dict[str, Any]]]:
+    """(source, continuation, drift_pairs) for every continuation on the same body (after a
+    removed arm a fall is the loss, not drift: Experiment 3's regain table reads those)."""
     by_name = {s.name: s for s in settings}
-    found: list[tuple[SettingData, SettingData, dict[str, Any]]] = []
+    found = []
     for sd in settings:
-        src_name = sd.spec.get("continue")
-        if not src_name or not sd.cells or any(k in (sd.spec.get("options") or {}) for k in BODY_OPTIONS):
+        src = by_name.get(sd.prefix + sd.spec.get("continue", "")) if sd.spec.get("continue") else None
+        if (src is None or not src.cells or not sd.cells
+                or any(k in (sd.spec.get("options") or {}) for k in BODY_OPTIONS)):
             continue
-        src = by_name.get(sd.name[:len(sd.name) - len(sd.spec["name"])] + src_name)
-        if src is None or not src.cells:
-            continue
-        d = drift_pairs(src, sd)
-        results.setdefault(sd.name, {})["drift"] = d
-        found.append((src, sd, d))
+        found.append((src, sd, drift_pairs(src, sd)))
+    return found
+
+
+def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Issue 12's drift target, a table over ``drifts(settings)``, and the continuations compared."""
+    found = drifts(settings)
     if not found:
         return []
     rows = []
     for src, sd, d in found:
+        results.setdefault(sd.name, {})["drift"] = d
         per_seed = ", ".join(f"{k}: {v['fell']}/{v['high']}" for k, v in d["per_seed"].items())
         names = ", ".join(f"{f['direction']} (seed {f['seed']}, at {f['first_below_at']})" for f in d["pairs_fell"]) or "none"
         share = f"{d['fell'] / d['high']:.2f}" if d["high"] else "–"
@@ -879,12 +885,11 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                 lines.append(f"- {c['a']} vs {c['b']}, {c['metric']}: {fmt(c['mean'][0])} vs {fmt(c['mean'][1])}, "
                              f"p = {fmt_p(c['p'])}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")
             lines.append("")
-        drift: dict[str, Any] = {}
-        drift_section(settings, drift)
-        if drift:
+        found = drifts(settings)
+        if found:
             lines += [f"Drift (pairs at ≥ {DRIFT_HIGH} at the source's last point that fall below {DRIFT_LOW} later; "
                       "the target is none):", ""]
-            lines += [f"- {name}: {v['drift']['fell']} of {v['drift']['high']} fell." for name, v in drift.items()]
+            lines += [f"- {sd.name}: {d['fell']} of {d['high']} fell." for _, sd, d in found]
             lines.append("")
         tl = timing(settings)
         lines += ["Time per cell:", "", *tl[4:]]

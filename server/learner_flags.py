@@ -15,8 +15,7 @@ from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
 
 DEFAULT_LEARNER = "thesis"  # what `curiosom run` and `curiosom train` use without --learner
-_FLAGS = ("edge_postures", "edge_threshold", "edge_use", "sa_mass", "decay_start", "ts_init", "fail_value", "goto_widen",
-          "goto_retry")
+_FLAGS = tuple(THESIS)  # one flag per learner option (brain.learner.THESIS names them all)
 
 
 def _threshold(text: str) -> float:
