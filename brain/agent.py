@@ -15,6 +15,7 @@ from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
 
 EDGE_USES = ("both", "goto")
+TRAIN_XS = ("present", "goal")
 FORMAT = "curiosom-brain"
 FORMAT_VERSION = 1
 
@@ -52,6 +53,7 @@ class AgentConfig:
     decay_start: bool = False  # L3: a failed transition decays the start node too
     ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
     fail_value: str = "none"  # L6: "none" (C3) or "stay" (a failure keeps gamma V(s_i))
+    train_x: str = "present"  # L8: the datapoint's x is the posture read after the rest (thesis) or the "goal" sent
 
     def __post_init__(self) -> None:
         GridSpec.parse(self.grid)
@@ -73,6 +75,7 @@ class AgentConfig:
             ("edge_use", self.edge_use in EDGE_USES, f"one of {EDGE_USES}"),
             ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
+            ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
             ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
              "False with transition_model 'full' (the full model plans where failures lead)"),
         ]
@@ -199,6 +202,7 @@ class Agent:
         self.iteration = 0
         self.visits = np.zeros(self.space.n, dtype=np.int64)
         self.pending: tuple[int, int, str] | None = None  # (s_p, s_g, mode of that attempt)
+        self.pending_x: np.ndarray | None = None  # L8: the posture that attempt sent
         self.goto_state: dict[str, Any] | None = None
         self._goto_q: np.ndarray | None = None
         self.last: dict[str, float] = {"reward_s": 0.0, "reward_sa": 0.0, "reward": 0.0}
@@ -207,6 +211,8 @@ class Agent:
     # -- the loop of section 3.2.6 ------------------------------------------------------------
     def step(self, x: np.ndarray, g: np.ndarray) -> StepResult:
         x = self._check_x(x)
+        if self.pending_x is not None and self.pending is not None:
+            x = self.pending_x  # L8: learn the posture that was sent, not the one read back
         s_c, m_prime = self.space.state_of(g)  # 3. conclude the current state (eq 2.11, 2.16)
         prev = goal = None
         success: bool | None = None
@@ -264,6 +270,8 @@ class Agent:
             next_goal = self.planner.choose(s_c, self.rng)  # 6. ask the RL for the next goal
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
+        if self.config.train_x == "goal":
+            self.pending_x = np.array(x_t, dtype=float)
         return StepResult(self.iteration, s_c, m_prime, prev, goal, success, next_goal, x_t,
                           rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info,
                           settle)
@@ -289,6 +297,7 @@ class Agent:
     def discard_pending(self) -> None:
         """Forget the planned attempt (the robot did not carry it out: pause, e-stop, restart)."""
         self.pending = None
+        self.pending_x = None
         self.pending_kind = "node"
 
     def _check_x(self, x: np.ndarray) -> np.ndarray:
@@ -391,6 +400,8 @@ class Agent:
             header["edges"] = {"pending_kind": self.pending_kind, "settles": self.settles}
         if self._goto_q is not None:
             arrays["goto.q"] = self._goto_q.copy()
+        if self.pending_x is not None:
+            arrays["pending_x"] = self.pending_x.copy()
         json.dumps(header)  # fail here, not at write time, if something is not JSON-able
         return header, arrays
 
@@ -431,6 +442,10 @@ class Agent:
             agent.settles = int(extra.get("settles", 0))
         agent.iteration = int(header["iteration"])
         agent.pending = tuple(header["pending"]) if header["pending"] is not None else None  # type: ignore[assignment]
+        # L8: a checkpoint of another learner (or one between attempts) has no sent posture;
+        # its next step then learns the posture read back, as the thesis does.
+        if cfg.train_x == "goal" and agent.pending is not None and "pending_x" in arrays:
+            agent.pending_x = agent._check_x(arrays["pending_x"])
         agent.goto_state = header["goto"]
         agent._goto_q = np.array(arrays["goto.q"]) if "goto.q" in arrays else None
         agent.last = dict(header["last"])

@@ -9,7 +9,7 @@ import argparse
 import math
 from typing import Any
 
-from brain.agent import EDGE_USES
+from brain.agent import EDGE_USES, TRAIN_XS
 from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
@@ -47,6 +47,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--ts-init", choices=list(TS_INITS), default=None, help="L6: T(s_g) initiation")
     g.add_argument("--fail-value", choices=list(FAIL_VALUES), default=None,
                    help="L6: 'stay' keeps gamma V(s_i) for a failure in Q")
+    g.add_argument("--train-x", choices=list(TRAIN_XS), default=None,
+                   help="L8: the hyperSOM learns the posture read after the rest ('present', the thesis) "
+                        "or the one sent ('goal')")
     g.add_argument("--goto-widen", action="store_true", default=None,
                    help="G1: a failed go-to attempt doubles the search radius of its retry")
     g.add_argument("--goto-retry", action="store_true", default=None,
