@@ -40,7 +40,7 @@ class ToyBody:
 
 # Every learner option of issue 12 at once (docs/algorithm.md, "Learner options").
 ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
-                                   fail_value="stay", chooser="conn")
+                                   fail_value="stay", chooser="conn", train_x="goal")
 
 
 def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0,

@@ -12,7 +12,7 @@ from brain.learner import PRESETS, reconcile
 from tests.learner_golden import run, world
 
 ALL_ON = dict(edge_postures=True, edge_threshold=0.5, sa_mass=True, decay_start=True,
-              ts_init="per_neighbour", fail_value="stay", chooser="conn")
+              ts_init="per_neighbour", fail_value="stay", chooser="conn", train_x="goal")
 
 
 def agent_at(cfg: AgentConfig, s: int) -> Agent:
@@ -250,6 +250,72 @@ def test_failure_that_stays_keeps_gamma_v_of_the_start():
     assert np.all(v > v0)
     with pytest.raises(ValueError, match="full model already"):
         AgentConfig(fail_value="stay", transition_model="full")
+
+
+# -- L8: the datapoint is the posture sent --------------------------------------------------
+def _replayed_som(cfg: AgentConfig, data: list[tuple[np.ndarray, np.ndarray, int | None]]) -> HyperSOM:
+    """A hyperSOM trained directly, as Algorithm 2 does, on (x, g, goal) datapoints."""
+    sp = make_space(cfg.grid, cfg.ra)
+    som = HyperSOM(sp, cfg.dim_x)
+    for x, g, goal in data:
+        s_c, m_prime = sp.state_of(g)
+        som.update(x, m_prime, s_c, goal)
+    return som
+
+
+@pytest.mark.parametrize("train_x", ["present", "goal"])
+def test_hypersom_learns_the_posture_read_or_the_posture_sent(train_x):
+    cfg = AgentConfig(dim_x=3, train_x=train_x)
+    a = Agent(cfg)
+    sp = a.space
+    read = [np.full(3, 0.1), np.array([0.5, -0.2, 0.3]), np.array([-0.4, 0.6, 0.0])]
+    tilts = [sp.g[12], sp.g[13], sp.g[7]]
+    as_read, as_sent, sent = [], [], None
+    for x, g in zip(read, tilts):
+        goal = a.pending[1] if a.pending is not None else None
+        res = a.step(x, g)
+        as_read.append((x, g, goal))
+        as_sent.append((x if sent is None else sent, g, goal))  # the first reading has no move before it
+        sent = res.x_target
+    want, other = (as_read, as_sent) if train_x == "present" else (as_sent, as_read)
+    assert np.array_equal(a.som.x, _replayed_som(cfg, want).x)
+    assert np.array_equal(a.som.m, _replayed_som(cfg, want).m)
+    assert not np.array_equal(a.som.x, _replayed_som(cfg, other).x)  # the two readings differ here
+
+
+def test_posture_sent_is_forgotten_with_the_attempt_and_kept_in_checkpoints():
+    cfg = AgentConfig(dim_x=4, train_x="goal")
+    a = Agent(cfg)
+    run(a, steps=80, goto_at=1000)
+    assert a.pending_x is not None
+    h, arr = a.to_state()
+    assert np.array_equal(arr["pending_x"], a.pending_x)
+    b = Agent.from_state(json.loads(json.dumps(h)), arr)
+    ra, rb = run(a, steps=40, goto_at=1000), run(b, steps=40, goto_at=1000)
+    for k in ra:
+        assert np.array_equal(ra[k], rb[k]), k
+    a.discard_pending()  # the robot did not make that move: nothing of it is learnt
+    assert a.pending_x is None
+    x = np.full(4, 0.25)
+    s_c, m_prime = a.space.state_of(a.space.g[3])
+    som = HyperSOM(a.space, 4)
+    som.x, som.m = a.som.x.copy(), a.som.m.copy()
+    som.update(x, m_prime, s_c, None)
+    a.step(x, a.space.g[3])
+    assert np.array_equal(a.som.x, som.x)  # the posture read, since no attempt was pending
+
+
+def test_thesis_checkpoint_converts_to_the_posture_sent():
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=50, goto_at=1000)
+    h, arr = thesis.to_state()
+    assert "pending_x" not in arr  # a thesis brain keeps no sent posture: its checkpoints are unchanged
+    conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, train_x="goal"))
+    assert conv.config.train_x == "goal" and conv.pending_x is None  # the first step learns the posture read
+    run(conv, steps=10, goto_at=1000)
+    assert conv.pending_x is not None
+    with pytest.raises(ValueError, match="train_x must be one of"):
+        AgentConfig(train_x="target")
 
 
 # -- checkpoints: the learner is recorded, converted or refused ------------------------------

@@ -32,7 +32,8 @@ def test_the_thesis_preset_is_the_same_run(golden):
 
 
 @pytest.mark.parametrize("option", [dict(decay_start=True), dict(sa_mass=True), dict(edge_postures=True),
-                                    dict(ts_init="per_neighbour"), dict(fail_value="stay"), dict(chooser="conn")])
+                                    dict(ts_init="per_neighbour"), dict(fail_value="stay"), dict(chooser="conn"),
+                                    dict(train_x="goal")])
 def test_each_option_changes_the_run(golden, option):
     """The golden scenario is sensitive: every option moves it away from the thesis."""
     agent = Agent(AgentConfig(**{**SCENARIOS["ac"], **option}))  # type: ignore[arg-type]
