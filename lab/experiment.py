@@ -976,7 +976,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.report_dirs is not None and len(args.report_dirs) != len(args.dirs):
         raise CliError("--report-dirs needs one directory per DIR")
     if args.out is None and len(args.dirs) > 1 and args.summary is None:
-        raise CliError("comparing several experiments needs --out DIR for the comparison report")
+        raise CliError(f"{'pooling' if args.pool else 'comparing'} several experiments needs --out DIR for the report")
+    if args.pool and args.summary is not None:
+        raise CliError("--pool writes one report; --summary reads each DIR on its own: give one of them")
     if args.summary is not None:
         from lab.report import summary_markdown
 
@@ -989,7 +991,13 @@ def cmd_report(args: argparse.Namespace) -> int:
         args.summary.write_text(summary_markdown(args.dirs, args.report_dirs, bench))
         print(args.summary)
         return 0
-    for f in write_report(args.dirs, out=args.out):
+    try:
+        files = write_report(args.dirs, out=args.out, pool=args.pool)
+    except ValueError as exc:
+        if not args.pool:
+            raise
+        raise CliError(str(exc)) from exc
+    for f in files:
         print(f)
     return 0
 
@@ -1023,6 +1031,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write one page of headline numbers over the DIRs (docs/results.md) instead")
     r.add_argument("--report-dirs", type=Path, nargs="+", default=None, metavar="DIR",
                    help="with --summary: where each DIR's report was published, for the links")
+    r.add_argument("--pool", action="store_true",
+                   help="the DIRs are runs of one experiment on disjoint seed sets: one report over all their seeds")
     r.add_argument("--bench", type=Path, default=None, metavar="JSON",
                    help="with --summary: a `curiosom bench experiment --json` output to include")
     r.set_defaults(func=cmd_report)

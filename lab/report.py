@@ -744,22 +744,71 @@ def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() else "-" for ch in name)
 
 
-def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
+def _prefixes(specs: list[dict[str, Any]]) -> list[str]:
+    """``name:`` per compared experiment; ``name[seeds]:`` where one experiment comes twice (say,
+    run on two seed sets), and ``name#k:`` (the k-th DIR) where even its seeds are the same, so
+    that the settings of two DIRs are never taken for each other."""
+    names = [sp["name"] for sp in specs]
+    seeded = [f"{n}[{seed_ranges(sp.get('seeds', []))}]" for n, sp in zip(names, specs)]
+    return [f"{n}:" if names.count(n) == 1 else f"{sn}:" if seeded.count(sn) == 1 else f"{n}#{k}:"
+            for k, (n, sn) in enumerate(zip(names, seeded), start=1)]
+
+
+def pool_experiments(dirs: list[Path]) -> tuple[dict[str, Any], list[SettingData]]:
+    """One experiment over the union of the seeds of several runs of it (``curiosom report --pool``).
+
+    Every DIR must hold the same experiment (the same name and the same settings) on seeds no
+    other DIR holds; a ValueError says which DIR does not. The pooled spec keeps every run's
+    provenance, so each number still traces to its command.
+    """
+    loaded = [load_experiment(d) for d in dirs]
+    first, base = loaded[0][0], dirs[0]
+    seen: dict[int, Path] = {s: base for s in first.get("seeds", [])}
+    for d, (sp, _) in zip(dirs[1:], loaded[1:]):
+        if sp["name"] != first["name"]:
+            raise ValueError(f"--pool: {d} holds experiment {sp['name']!r}, {base} holds {first['name']!r}")
+        if sp["settings"] != first["settings"]:
+            diff = sorted({s["name"] for s in sp["settings"]} ^ {s["name"] for s in first["settings"]}) or \
+                [a["name"] for a, b in zip(sp["settings"], first["settings"]) if a != b]
+            raise ValueError(f"--pool: {d} and {base} define the settings differently ({', '.join(diff)})")
+        for seed in sp.get("seeds", []):
+            if seed in seen:
+                raise ValueError(f"--pool: seed {seed} is in both {seen[seed]} and {d}; pool disjoint seed sets")
+            seen[seed] = d
+    spec = {**first, "seeds": sorted(seen), "runs": [r for sp, _ in loaded for r in sp.get("runs", [])]}
+    settings = []
+    for i, sd in enumerate(loaded[0][1]):
+        cells = sorted((c for _, ss in loaded for c in ss[i].cells), key=lambda c: c["seed"])
+        bad = sorted((c for _, ss in loaded for c in ss[i].bad), key=lambda c: c["seed"])
+        settings.append(SettingData(sd.name, sd.spec, cells, bad))
+    return spec, settings
+
+
+def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, dict[str, Any]]:
     rows_data = thesis_rows()
-    loaded = [load_experiment(d, prefix=(f"{json.loads((d / 'experiment.json').read_text())['name']}:" if len(dirs) > 1 else ""))
-              for d in dirs]
+    if pool:
+        loaded = [pool_experiments(dirs)]
+    else:
+        specs = [json.loads((d / "experiment.json").read_text()) for d in dirs]
+        prefixes = _prefixes(specs) if len(dirs) > 1 else [""]
+        loaded = [load_experiment(d, prefix=pre) for d, pre in zip(dirs, prefixes)]
+    one = len(loaded) == 1
     settings = [s for _, ss in loaded for s in ss]
     spec = loaded[0][0]
-    exp_name = spec["name"] if len(dirs) == 1 else "+".join(sp["name"] for sp, _ in loaded)
-    title = spec.get("title") or spec["name"] if len(dirs) == 1 else f"Comparison of {', '.join(sp['name'] for sp, _ in loaded)}"
+    exp_name = spec["name"] if one else "+".join(sp["name"] for sp, _ in loaded)
+    title = spec.get("title") or spec["name"] if one else f"Comparison of {', '.join(sp['name'] for sp, _ in loaded)}"
     results: dict[str, Any] = {}
     lines = [f"# {title}", ""]
-    if len(dirs) == 1:
+    if one:
+        rebuild = f"curiosom report {' '.join(str(d) for d in dirs)} --pool --out {out}" if pool else f"curiosom report {dirs[0]}"
         lines += [f"{spec.get('description', '')} Thesis section {spec.get('section', '?')}. "
                   f"Seeds: {', '.join(str(s) for s in spec.get('seeds', []))}.", "",
-                  f"Rebuild with `curiosom report {dirs[0]}`.", ""]
+                  *([f"Pooled over {len(dirs)} runs of this experiment on disjoint seed sets "
+                     f"({'; '.join(str(d) for d in dirs)}): every seed's cells count once, as if one run had "
+                     "held them all.", ""] if pool else []),
+                  f"Rebuild with `{rebuild}`.", ""]
     for sp, _ in loaded:
-        lines += ([f"### {sp['name']}", ""] if len(dirs) > 1 else []) + provenance(sp, [s for s in settings])
+        lines += ([f"### {sp['name']}", ""] if not one else []) + provenance(sp, [s for s in settings])
     lines += failed_section(settings)
     lines += eval_design(settings)
     out.mkdir(parents=True, exist_ok=True)
@@ -768,7 +817,7 @@ def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
     if plot_p_fail(settings, out / "p_fail.png"):
         lines += ["## Failure probabilities at the evaluation points (Figure 5.5)", "", "![p_fail](p_fail.png)", ""]
     lines += states_section(settings, rows_data, results)
-    lines += goto_section(exp_name if len(dirs) == 1 else "", settings, rows_data, results)
+    lines += goto_section(exp_name if one else "", settings, rows_data, results)
     lines += belief_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
     lines += drift_section(settings, results)
@@ -777,6 +826,7 @@ def build_report(dirs: list[Path], out: Path) -> tuple[str, dict[str, Any]]:
     lines += comparison_section(comps)
     lines += timing(settings)
     data = {"experiment": exp_name, "specs": [sp for sp, _ in loaded], "settings": results, "comparisons": comps,
+            **({"pooled": [str(d) for d in dirs]} if pool else {}),
             "cells": {s.name: {"ok": s.seeds, "failed": [c["seed"] for c in s.bad]} for s in settings},
             "curves": curves_summary(settings)}
     return "\n".join(lines).rstrip() + "\n", data
@@ -797,11 +847,11 @@ def curves_summary(settings: list[SettingData]) -> dict[str, Any]:
     return out
 
 
-def write_report(dirs: list[Path], out: Path | None = None) -> list[Path]:
+def write_report(dirs: list[Path], out: Path | None = None, pool: bool = False) -> list[Path]:
     """Write report.md, the PNGs and results.json into ``out`` (default the experiment's DIR)."""
     dirs = [Path(d) for d in dirs]
     out = Path(out) if out is not None else dirs[0]
-    text, data = build_report(dirs, out)
+    text, data = build_report(dirs, out, pool=pool)
     (out / "report.md").write_text(text)
     (out / "results.json").write_text(json.dumps(data, indent=1, default=_json_default))
     return [out / "report.md", out / "results.json"]

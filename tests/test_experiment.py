@@ -202,11 +202,13 @@ def test_results_do_not_depend_on_jobs_or_order(tiny_run, tmp_path):
     out1 = tmp_path / "jobs1"
     _run(spec, out1, jobs=1)
     assert _numbers(out1) == _numbers(out2)
-    # comparing several experiments: every setting of each, named experiment:setting
+    # comparing several experiments: every setting of each, named experiment:setting; the same
+    # experiment twice on the same seeds is told apart by its place on the command line
     cmp_dir = tmp_path / "cmp"
     assert cli_main(["report", str(out1), str(out2), "--out", str(cmp_dir)]) == 0
     text = (cmp_dir / "report.md").read_text()
-    assert "| tiny:ref | tiny:pt |" in text and "## Comparisons between settings" in text
+    assert "| tiny#1:ref | tiny#1:pt |" in text and "| tiny#1:ref | tiny#2:ref |" in text
+    assert "## Comparisons between settings" in text and "no data" not in text
     assert cli_main(["report", str(out1), str(out2), "--summary", str(tmp_path / "results.md")]) == 0
     summary = (tmp_path / "results.md").read_text()
     assert "| ref | 2 |" in summary and "Seeds 0–1." in summary  # each experiment says which seeds
@@ -287,6 +289,35 @@ def test_reuse_copies_cells_with_the_same_work_only(tiny_run, tmp_path):
     exp = scaled(load_spec(str(changed)), None, None)
     found = ex.find_reusable([out2])
     assert not any(json.dumps(ex.cell_task(exp, s, 0)["work"], sort_keys=True) in found for s in exp.settings)
+
+
+def test_pooled_seed_sets_give_the_report_of_one_run_over_all_their_seeds(tiny_run, tmp_path, capsys):
+    spec, whole = tiny_run
+    parts = []
+    for seed in (1, 0):  # runs of the same experiment on disjoint seed sets, in any order
+        exp = load_spec(str(spec))
+        exp.seeds = [seed]
+        parts.append(tmp_path / f"seed{seed}")
+        assert run_experiment(exp, parts[-1], progress=False, reuse=[whole])["cells"] == 0
+    assert cli_main(["report", str(whole), "--out", str(tmp_path / "whole")]) == 0
+    assert cli_main(["report", *map(str, parts), "--pool", "--out", str(tmp_path / "pooled")]) == 0
+    a = json.loads((tmp_path / "whole/results.json").read_text())
+    b = json.loads((tmp_path / "pooled/results.json").read_text())
+    assert b["settings"] == a["settings"] and b["comparisons"] == a["comparisons"] and b["cells"] == a["cells"]
+    assert b["pooled"] == [str(p) for p in parts] and b["specs"][0]["seeds"] == [0, 1]
+    text = (tmp_path / "pooled/report.md").read_text()
+    assert "Pooled over 2 runs" in text and text.count("(called from Python)") == 2  # both runs' provenance
+    # and a split seen twice was one run: the same seed in two DIRs, or two experiments, are refused
+    capsys.readouterr()
+    assert cli_main(["report", str(whole), str(parts[0]), "--pool", "--out", str(tmp_path / "bad")]) == 2
+    assert "seed 1 is in both" in capsys.readouterr().err
+    other = tmp_path / "other"
+    exp = load_spec(str(_toml(tmp_path, TINY.replace('name = "tiny"', 'name = "other"'), "other.toml")))
+    exp.seeds = [5]
+    run_experiment(exp, other, progress=False)
+    assert cli_main(["report", str(parts[0]), str(other), "--pool", "--out", str(tmp_path / "bad")]) == 2
+    assert "holds experiment 'other'" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.slow
