@@ -126,6 +126,7 @@ class Experiment:
     seeds: list[int]
     settings: list[Setting]
     source: str
+    decisions: list[dict[str, Any]] = field(default_factory=list)
 
     def setting(self, name: str) -> Setting:
         return next(s for s in self.settings if s.name == name)
@@ -137,7 +138,8 @@ class Experiment:
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "title": self.title, "section": self.section,
                 "description": self.description, "seeds": self.seeds, "source": self.source,
-                "settings": [s.to_dict() for s in self.settings]}
+                "settings": [s.to_dict() for s in self.settings],
+                **({"decisions": self.decisions} if self.decisions else {})}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -184,7 +186,7 @@ def load_spec(ref: str) -> Experiment:
 
 def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "experiment") -> Experiment:
     where = Path(source).name
-    known_top = {"title", "section", "description", "seeds", "setting", *RESERVED}
+    known_top = {"title", "section", "description", "seeds", "setting", "decision", *RESERVED}
     unknown = sorted(set(data) - known_top)
     if unknown:
         raise CliError(f"{where}: unknown key(s) {', '.join(unknown)} (settings go in [[setting]] tables)")
@@ -238,10 +240,56 @@ def spec_from_dict(data: dict[str, Any], source: str, default_name: str = "exper
             eval_goto=goto, **_evaluation_fields(merged, f"{where}: setting {name}")))
     exp = Experiment(name=str(data.get("name", default_name)), title=str(data.get("title", "")),
                      section=str(data.get("section", "")), description=str(data.get("description", "")),
-                     seeds=seeds, settings=settings, source=source)
+                     seeds=seeds, settings=settings, source=source,
+                     decisions=_decisions(data.get("decision", []), settings, seeds, where))
     for s in exp.settings:
         check_options(s, where)
     return exp
+
+
+DECISION_MEASURES = ("goto", "states-100", "states-1000")
+DECISION_KEYS = {"a", "b", "measure", "seeds", "p", "then"}
+
+
+def _decisions(raw: Any, settings: list[Setting], seeds: list[int], where: str) -> list[dict[str, Any]]:
+    """The [[decision]] tables: rules written before the cells run, judged by the report.
+
+    Each says: setting ``a`` above setting ``b`` on ``measure`` at two-sided p < ``p`` over
+    ``seeds`` (default the TOML's own seeds, not --seeds), and ``then`` what follows when it holds.
+    """
+    if not isinstance(raw, list):
+        raise CliError(f"{where}: decision must be [[decision]] tables")
+    names = {s.name: s for s in settings}
+    out = []
+    for i, d in enumerate(raw, start=1):
+        what = f"{where}: decision #{i}"
+        if not isinstance(d, dict):
+            raise CliError(f"{what} must be a table")
+        unknown = sorted(set(d) - DECISION_KEYS)
+        if unknown:
+            raise CliError(f"{what}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(DECISION_KEYS))})")
+        for k in ("a", "b"):
+            if d.get(k) not in names:
+                raise CliError(f"{what}: {k} = {d.get(k)!r} is not a setting of this experiment")
+            if names[d[k]].command != "train":
+                raise CliError(f"{what}: {k} = {d[k]!r} is a {names[d[k]].command} setting; rules judge go-to settings")
+        if d["a"] == d["b"]:
+            raise CliError(f"{what}: a and b are both {d['a']!r}")
+        measure = d.get("measure", "goto")
+        if measure not in DECISION_MEASURES:
+            raise CliError(f"{what}: measure must be one of {', '.join(DECISION_MEASURES)}, got {measure!r}")
+        if measure != "goto" and any(names[d[k]].evaluate_from or names[d[k]].continue_from for k in ("a", "b")):
+            raise CliError(f"{what}: measure {measure} needs two settings that train from scratch")
+        p = d.get("p", 0.05)
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 < p < 1:
+            raise CliError(f"{what}: p must be a number in (0, 1), got {p!r}")
+        then = d.get("then")
+        if not isinstance(then, str) or not then.strip():
+            raise CliError(f"{what}: then must say what follows when the rule holds")
+        judged = parse_seeds(d["seeds"]) if "seeds" in d else list(seeds)
+        out.append({"a": d["a"], "b": d["b"], "measure": measure, "seeds": judged, "p": float(p),
+                    "then": then.strip()})
+    return out
 
 
 def _evaluation_fields(merged: dict[str, Any], what: str) -> dict[str, Any]:
@@ -749,6 +797,9 @@ def prepare_out(out: Path, exp: Experiment, resume: bool) -> dict[str, Any]:
                            "choose another --out")
         if not resume:
             raise CliError(f"{out} already holds experiment {exp.name!r}; add --resume to continue it")
+        if stored.get("decisions", []) != exp.decisions:
+            raise CliError(f"{out}: the experiment's [[decision]] rules differ from those stored when its first "
+                           "cell ran; a rule is written before the cells run (start another --out to judge a new one)")
         stored["seeds"] = sorted(set(stored.get("seeds", [])) | set(exp.seeds))
         return stored
     if out.exists() and any(out.iterdir()):

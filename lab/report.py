@@ -708,6 +708,61 @@ def unit_section(settings: list[SettingData], results: dict[str, Any]) -> list[s
     return lines
 
 
+MEASURE_WORDS = {"goto": "mean go-to success at its last point", "states-100": "states visited by iteration 100",
+                 "states-1000": "states visited by iteration 1,000"}
+
+
+def judge_decision(d: dict[str, Any], settings: list[SettingData]) -> dict[str, Any]:
+    """One [[decision]] rule against this report's cells: met, not met, or not judged here."""
+    by = {s.name: s for s in settings}
+    a, b = by[d["a"]], by[d["b"]]
+    out: dict[str, Any] = {**d}
+    have = sorted(set(a.seeds) & set(b.seeds))
+    if have != sorted(d["seeds"]) or set(a.seeds) != set(b.seeds):
+        out.update(outcome="not judged here", why=f"the rule is judged on seeds {seed_ranges(d['seeds'])}; "
+                   f"this report holds {seed_ranges(a.seeds)} for {a.name} and {seed_ranges(b.seeds)} for {b.name}")
+        return out
+    if d["measure"] == "goto" and a.brains == b.brains:
+        c = compare_paired(a, b, a.spec["eval_at"][-1], b.spec["eval_at"][-1])
+    elif d["measure"] == "goto":
+        c = compare([mean_goto(x, a.spec["eval_at"][-1]) for x in a.cells],
+                    [mean_goto(x, b.spec["eval_at"][-1]) for x in b.cells])
+    else:
+        it = int(d["measure"].split("-")[1])
+        c = compare([visited_at(x, it) for x in a.cells], [visited_at(x, it) for x in b.cells])
+    out.update(test=c)
+    if c["p"] is None or c["mean"][0] is None or c["mean"][1] is None:
+        out.update(outcome="not judged here", why="no data")
+    elif c["p"] < d["p"] and c["mean"][0] > c["mean"][1]:
+        out.update(outcome="met", why=f"{a.name} above {b.name}, p = {fmt_p(c['p'])}")
+    else:
+        why = f"p = {fmt_p(c['p'])}" if c["mean"][0] > c["mean"][1] else f"{a.name} is not above {b.name}"
+        out.update(outcome="not met", why=why)
+    return out
+
+
+def decision_section(spec: dict[str, Any], settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    rules = spec.get("decisions") or []
+    if not rules:
+        return []
+    judged = [judge_decision(d, settings) for d in rules]
+    results["decisions"] = judged
+    rows = []
+    for j in judged:
+        c = j.get("test") or {}
+        means = f"{fmt(c['mean'][0])} / {fmt(c['mean'][1])}" if c.get("mean") and c["mean"][0] is not None else "–"
+        test = f"{fmt_p(c.get('p'))} ({c['method']})" if c.get("method") else "–"
+        rows.append([f"{j['a']} above {j['b']} on {MEASURE_WORDS[j['measure']]}, two-sided p < {j['p']:g}",
+                     seed_ranges(j["seeds"]), means, test, f"**{j['outcome']}**: {j['why']}",
+                     j["then"] if j["outcome"] == "met" else "–"])
+    return ["## Decision rules", "",
+            "The experiment's `[[decision]]` tables, stored in experiment.json when its first cell ran "
+            "(a `--resume` with other rules is refused), judged on this report's cells: the two-sided "
+            "Mann–Whitney U test over seeds, or the signed-rank test when both settings evaluate the same "
+            "brains, as in the comparisons below. A rule is judged only on the seeds it names.", "",
+            *_md_table(["rule", "seeds", "mean a / b", "p", "outcome", "then"], rows), ""]
+
+
 def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
     if not comps:
         return []
@@ -809,6 +864,8 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
                   f"Rebuild with `{rebuild}`.", ""]
     for sp, _ in loaded:
         lines += ([f"### {sp['name']}", ""] if not one else []) + provenance(sp, [s for s in settings])
+    decided: dict[str, Any] = {}
+    lines += decision_section(spec, settings, decided) if one and not pool else []
     lines += failed_section(settings)
     lines += eval_design(settings)
     out.mkdir(parents=True, exist_ok=True)
@@ -826,7 +883,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += comparison_section(comps)
     lines += timing(settings)
     data = {"experiment": exp_name, "specs": [sp for sp, _ in loaded], "settings": results, "comparisons": comps,
-            **({"pooled": [str(d) for d in dirs]} if pool else {}),
+            **({"pooled": [str(d) for d in dirs]} if pool else {}), **decided,
             "cells": {s.name: {"ok": s.seeds, "failed": [c["seed"] for c in s.bad]} for s in settings},
             "curves": curves_summary(settings)}
     return "\n".join(lines).rstrip() + "\n", data

@@ -46,6 +46,9 @@ regain = ["back->left"]
 """
 
 
+TWO = '[[setting]]\nname = "a"\n[[setting]]\nname = "b"\nchooser = "ra"\n'
+
+
 def _toml(tmp: Path, text: str = TINY, name: str = "tiny.toml") -> Path:
     p = tmp / name
     p.write_text(text)
@@ -106,6 +109,11 @@ def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
     (["experiment", "{ev_points}", "--out", "{out}"], "eval_at must be a list of a's evaluation points"),
     (["experiment", "{ev_goto}", "--out", "{out}"], "eval_goto must be a list of 'exact', 'widen'"),
     (["experiment", "{ev_top}", "--out", "{out}"], "evaluate belongs in a [[setting]] table"),
+    (["experiment", "{dec_key}", "--out", "{out}"], "decision #1: unknown key(s) alpha"),
+    (["experiment", "{dec_setting}", "--out", "{out}"], "decision #1: b = 'nosuch' is not a setting"),
+    (["experiment", "{dec_p}", "--out", "{out}"], "decision #1: p must be a number in (0, 1), got 5"),
+    (["experiment", "{dec_then}", "--out", "{out}"], "decision #1: then must say what follows"),
+    (["experiment", "{dec_states}", "--out", "{out}"], "measure states-1000 needs two settings that train from scratch"),
     (["experiment", "exp2"], "--out DIR is required"),
     (["report", "{out}"], "holds no experiment"),
 ])
@@ -123,6 +131,13 @@ def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv,
         "ev_points": _toml(tmp_path, '[[setting]]\nname = "a"\neval_at = [10]\niterations = 10\n[[setting]]\n'
                                      'name = "e"\nevaluate = "a"\neval_at = [5]\n', "ev3.toml"),
         "ev_top": _toml(tmp_path, 'evaluate = "a"\n[[setting]]\nname = "a"\n', "ev5.toml"),
+        **{k: _toml(tmp_path, TWO + extra, f"{k}.toml") for k, extra in (
+            ("dec_key", '[[decision]]\na = "a"\nb = "b"\nthen = "x"\nalpha = 0.1\n'),
+            ("dec_setting", '[[decision]]\na = "a"\nb = "nosuch"\nthen = "x"\n'),
+            ("dec_p", '[[decision]]\na = "a"\nb = "b"\np = 5\nthen = "x"\n'),
+            ("dec_then", '[[decision]]\na = "a"\nb = "b"\n'),
+            ("dec_states", '[[setting]]\nname = "c"\ncontinue = "a"\n[[decision]]\na = "c"\nb = "b"\n'
+                           'measure = "states-1000"\nthen = "x"\n'))},
         "ev_goto": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
                                    'eval_goto = ["fast"]\n', "ev4.toml"),
     }
@@ -289,6 +304,63 @@ def test_reuse_copies_cells_with_the_same_work_only(tiny_run, tmp_path):
     exp = scaled(load_spec(str(changed)), None, None)
     found = ex.find_reusable([out2])
     assert not any(json.dumps(ex.cell_task(exp, s, 0)["work"], sort_keys=True) in found for s in exp.settings)
+
+
+def test_a_decision_rule_is_judged_on_the_seeds_it_names_only():
+    from lab.report import SettingData, decision_section, judge_decision
+
+    def cell(seed, rate, visited=20):
+        return {"seed": seed, "n_states": 25, "evals": {"2000": {"directions": {"back->right": {"rate": rate}}}},
+                "curve": {"iteration": [1000], "visited_states": [visited]}, "status": "ok"}
+
+    def setting(name, rates, evaluate=None):
+        spec = {"name": name, "eval_at": [2000], **({"evaluate": evaluate} if evaluate else {})}
+        return SettingData(name, spec, [cell(i, r, 18 + i % 3) for i, r in enumerate(rates)])
+
+    low, high = setting("b", [0.1, 0.2, 0.1, 0.3, 0.2]), setting("a", [0.8, 0.9, 0.7, 0.9, 1.0])
+    rule = {"a": "a", "b": "b", "measure": "goto", "seeds": [0, 1, 2, 3, 4], "p": 0.05, "then": "adopt a"}
+    met = judge_decision(rule, [low, high])
+    assert met["outcome"] == "met" and met["test"]["p"] < 0.05 and met["test"]["method"] == "exact"
+    assert judge_decision({**rule, "a": "b", "b": "a"}, [low, high])["outcome"] == "not met"  # b is not above a
+    assert judge_decision({**rule, "p": 0.001}, [low, high])["outcome"] == "not met"  # 5 + 5 seeds cannot reach it
+    elsewhere = judge_decision({**rule, "seeds": list(range(100, 105))}, [low, high])
+    assert elsewhere["outcome"] == "not judged here" and "100–104" in elsewhere["why"]
+    states = judge_decision({**rule, "measure": "states-1000"}, [low, high])
+    assert states["outcome"] == "not met" and states["test"]["mean"] == [18.8, 18.8]
+    # two evaluations of the same brains are judged paired, seed by seed
+    again = setting("a2", [0.9, 1.0, 0.8, 1.0, 1.0], evaluate="a")
+    paired = judge_decision({**rule, "a": "a2", "b": "a"}, [high, again])
+    assert paired["test"].get("paired") and paired["outcome"] == "not met"  # 5 pairs: p >= 0.0625
+    results: dict = {}
+    lines = decision_section({"decisions": [rule]}, [low, high], results)
+    assert lines[0] == "## Decision rules" and "**met**" in "\n".join(lines) and "adopt a" in "\n".join(lines)
+    assert results["decisions"][0]["outcome"] == "met"
+    assert decision_section({}, [low, high], {}) == []
+
+
+def test_decision_rules_are_stored_when_the_run_starts_and_judged_by_its_report(tiny_run, tmp_path, capsys):
+    _, whole = tiny_run
+    text = TINY.replace("[[setting]]\nname = \"pt\"", "[[setting]]\nname = \"ra\"\ngrid = \"5x5\"\nchooser = \"ra\"\n"
+                        "iterations = 8\neval_at = [4, 8]\n\n[[setting]]\nname = \"pt\"")
+    text += '\n[[decision]]\na = "ra"\nb = "ref"\nthen = "random actions win"\n'
+    spec = _toml(tmp_path, text, "dec.toml")
+    out = tmp_path / "dec"
+    assert run_experiment(load_spec(str(spec)), out, progress=False, reuse=[whole])["failed"] == []
+    stored = json.loads((out / "experiment.json").read_text())
+    assert stored["decisions"] == [{"a": "ra", "b": "ref", "measure": "goto", "seeds": [0, 1], "p": 0.05,
+                                    "then": "random actions win"}]
+    assert cli_main(["report", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    assert "## Decision rules" in report and "ra above ref on mean go-to success" in report
+    data = json.loads((out / "results.json").read_text())
+    assert data["decisions"][0]["outcome"] == "not met"  # two seeds cannot reach p < 0.05
+    # a rule changed after the first cell ran is refused on --resume, and nothing is touched
+    before = (out / "experiment.json").read_text()
+    changed = _toml(tmp_path, text.replace("p = 0.05", "").replace('then = "random', 'p = 0.5\nthen = "random'), "dec2.toml")
+    capsys.readouterr()
+    assert cli_main(["experiment", str(changed), "--out", str(out), "--resume"]) == 2
+    assert "[[decision]] rules differ" in capsys.readouterr().err
+    assert (out / "experiment.json").read_text() == before
 
 
 def test_pooled_seed_sets_give_the_report_of_one_run_over_all_their_seeds(tiny_run, tmp_path, capsys):
