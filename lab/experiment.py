@@ -286,7 +286,10 @@ def _decisions(raw: Any, settings: list[Setting], seeds: list[int], where: str) 
         then = d.get("then")
         if not isinstance(then, str) or not then.strip():
             raise CliError(f"{what}: then must say what follows when the rule holds")
-        judged = parse_seeds(d["seeds"]) if "seeds" in d else list(seeds)
+        try:
+            judged = parse_seeds(d["seeds"]) if "seeds" in d else list(seeds)
+        except CliError as exc:
+            raise CliError(f"{what}: seeds: {exc}") from exc
         out.append({"a": d["a"], "b": d["b"], "measure": measure, "seeds": judged, "p": float(p),
                     "then": then.strip()})
     return out

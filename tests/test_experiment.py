@@ -113,6 +113,7 @@ def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
     (["experiment", "{dec_setting}", "--out", "{out}"], "decision #1: b = 'nosuch' is not a setting"),
     (["experiment", "{dec_p}", "--out", "{out}"], "decision #1: p must be a number in (0, 1), got 5"),
     (["experiment", "{dec_then}", "--out", "{out}"], "decision #1: then must say what follows"),
+    (["experiment", "{dec_seeds}", "--out", "{out}"], "decision #1: seeds: bad seed range '9-2'"),
     (["experiment", "{dec_states}", "--out", "{out}"], "measure states-1000 needs two settings that train from scratch"),
     (["experiment", "exp2"], "--out DIR is required"),
     (["report", "{out}"], "holds no experiment"),
@@ -136,6 +137,7 @@ def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv,
             ("dec_setting", '[[decision]]\na = "a"\nb = "nosuch"\nthen = "x"\n'),
             ("dec_p", '[[decision]]\na = "a"\nb = "b"\np = 5\nthen = "x"\n'),
             ("dec_then", '[[decision]]\na = "a"\nb = "b"\n'),
+            ("dec_seeds", '[[decision]]\na = "a"\nb = "b"\nthen = "x"\nseeds = "9-2"\n'),
             ("dec_states", '[[setting]]\nname = "c"\ncontinue = "a"\n[[decision]]\na = "c"\nb = "b"\n'
                            'measure = "states-1000"\nthen = "x"\n'))},
         "ev_goto": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
