@@ -179,31 +179,37 @@ def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str
             "up": w["up"], "down": w["down"], "zeros": w["zeros"], "seeds": seeds}
 
 
+def compare_goto(a: SettingData, b: SettingData) -> dict[str, Any]:
+    """Mean go-to success at each setting's last point: paired by seed when the two evaluate the
+    same brains (only the go-to differs), else unpaired over seeds."""
+    pa, pb = a.spec["eval_at"][-1], b.spec["eval_at"][-1]
+    if a.brains == b.brains:
+        return compare_paired(a, b, pa, pb)
+    return compare([mean_goto(c, pa) for c in a.cells], [mean_goto(c, pb) for c in b.cells])
+
+
 def comparisons(settings: list[SettingData]) -> list[dict[str, Any]]:
     out = []
     train = [s for s in settings if s.is_train and s.cells]
     for i, a in enumerate(train):
         for b in train[i + 1:]:
+            pa, pb = a.spec["eval_at"][-1], b.spec["eval_at"][-1]
             if a.brains == b.brains:  # the same brains evaluated two ways: only the go-to differs
-                pa, pb = a.spec["eval_at"][-1], b.spec["eval_at"][-1]
                 out.append({"a": a.name, "b": b.name, "metric": f"mean go-to success at {_label(a, pa)}, paired by seed"
                             if pa == pb else f"mean go-to success (at {_label(a, pa)} / {_label(b, pb)}), paired by seed",
-                            **compare_paired(a, b, pa, pb)})
+                            **compare_goto(a, b)})
                 continue
             fresh = not a.spec.get("continue") and not b.spec.get("continue")
-            metrics: list[tuple[str, list, list]] = []
             # an evaluate-only setting's states are its source's: their rows would repeat the sources'
             if fresh and not a.evaluates and not b.evaluates:
                 for p in (100, 1000):
                     va, vb = [visited_at(c, p) for c in a.cells], [visited_at(c, p) for c in b.cells]
                     if any(v is not None for v in va) and any(v is not None for v in vb):
-                        metrics.append((f"states visited by iteration {p:,}", va, vb))
-            pa, pb = a.spec["eval_at"][-1], b.spec["eval_at"][-1]
-            metrics.append((f"mean go-to success (at {_label(a, pa)} / {_label(b, pb)})" if _label(a, pa) != _label(b, pb)
-                            else f"mean go-to success at {_label(a, pa)}",
-                            [mean_goto(c, pa) for c in a.cells], [mean_goto(c, pb) for c in b.cells]))
-            for name, va, vb in metrics:
-                out.append({"a": a.name, "b": b.name, "metric": name, **compare(va, vb)})
+                        out.append({"a": a.name, "b": b.name, "metric": f"states visited by iteration {p:,}",
+                                    **compare(va, vb)})
+            out.append({"a": a.name, "b": b.name, "metric": f"mean go-to success (at {_label(a, pa)} / {_label(b, pb)})"
+                        if _label(a, pa) != _label(b, pb) else f"mean go-to success at {_label(a, pa)}",
+                        **compare_goto(a, b)})
     by_cmd: dict[tuple[str, str], list[SettingData]] = {}
     for s in settings:
         if not s.is_train:
@@ -717,16 +723,12 @@ def judge_decision(d: dict[str, Any], settings: list[SettingData]) -> dict[str, 
     by = {s.name: s for s in settings}
     a, b = by[d["a"]], by[d["b"]]
     out: dict[str, Any] = {**d}
-    have = sorted(set(a.seeds) & set(b.seeds))
-    if have != sorted(d["seeds"]) or set(a.seeds) != set(b.seeds):
+    if not set(a.seeds) == set(b.seeds) == set(d["seeds"]):
         out.update(outcome="not judged here", why=f"the rule is judged on seeds {seed_ranges(d['seeds'])}; "
                    f"this report holds {seed_ranges(a.seeds)} for {a.name} and {seed_ranges(b.seeds)} for {b.name}")
         return out
-    if d["measure"] == "goto" and a.brains == b.brains:
-        c = compare_paired(a, b, a.spec["eval_at"][-1], b.spec["eval_at"][-1])
-    elif d["measure"] == "goto":
-        c = compare([mean_goto(x, a.spec["eval_at"][-1]) for x in a.cells],
-                    [mean_goto(x, b.spec["eval_at"][-1]) for x in b.cells])
+    if d["measure"] == "goto":
+        c = compare_goto(a, b)
     else:
         it = int(d["measure"].split("-")[1])
         c = compare([visited_at(x, it) for x in a.cells], [visited_at(x, it) for x in b.cells])
