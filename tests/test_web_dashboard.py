@@ -223,14 +223,15 @@ def test_charts_start_at_iteration_1_when_the_log_lags_behind_the_socket(page, d
     # log may hold nothing yet while the socket already streams. Then one answer is an error.
     # The page once drew its charts from the first live row on and never filled the start.
     assert wait_until(lambda: daemon.iteration >= 5)
-    daemon.metrics_hold_until = time.time() + 2.0
+    # counted, not timed: a page that loads slowly must still meet the error and the empty log
     daemon.metrics_fail = 1
+    daemon.metrics_empty = 1
     open_live(page, daemon, min_iteration=1)
     page.wait_for_function("Number(document.querySelector('#chart-kl').dataset.first) === 1", timeout=15000)
     first, last, points = page.evaluate(
         "() => { const d = document.querySelector('#chart-kl').dataset; return [+d.first, +d.last, +d.points]; }")
     assert first == 1 and points == last - first + 1
-    assert len(daemon.metric_queries) >= 3  # the empty answer, the 503, then the rows
+    assert len(daemon.metric_queries) >= 3  # the 503, the empty answer, then the rows
 
 
 @pytest.mark.parametrize("geometry,layers", [(spherical_geometry(13, 3), 1), (cartesian_geometry(5, 5, 3), 3)],

@@ -223,7 +223,7 @@ class FakeDaemon:
     def __init__(self, geometry: dict[str, Any], token: str = "s3cret", period: float = 0.1,
                  viser_url: str | None = None, seed: int = 0, metrics_limit: int = 10_000) -> None:
         self.metrics_limit = metrics_limit  # rows per /api/metrics answer, like the daemon's cap
-        self.metrics_hold_until = 0.0  # before this time.time(), /api/metrics has no rows yet (a lagging log)
+        self.metrics_empty = 0  # so many /api/metrics calls (after the 503s) find no rows yet: a lagging log
         self.metrics_fail = 0  # so many /api/metrics calls answer 503 first
         self.geometry = geometry
         self.token = token
@@ -456,7 +456,8 @@ class FakeDaemon:
                 from fastapi import HTTPException  # noqa: PLC0415
 
                 raise HTTPException(503, "the log is busy")
-            if time.time() < daemon.metrics_hold_until:
+            if daemon.metrics_empty > 0:
+                daemon.metrics_empty -= 1
                 return {"metrics": []}
             rows = [m for m in daemon.metrics if m["iteration"] > since]
             return {"metrics": rows[:min(limit, daemon.metrics_limit)]}
