@@ -49,12 +49,19 @@ def learner_name(cfg: AgentConfig) -> str:
     return "custom"
 
 
+class LearnerMismatchError(ValueError):
+    """A checkpoint of one learner asked to continue as another, where no conversion is defined.
+
+    The checkpoint itself is whole, so a caller must not treat it as damaged.
+    """
+
+
 def reconcile(ckpt: AgentConfig, want: AgentConfig) -> AgentConfig:
     """The config to continue a checkpoint with when a run asks for the learner ``want``.
 
     The same learner options: the checkpoint's config. A thesis checkpoint asked to continue
     as another learner is converted (every option's state starts empty, see
-    ``Agent.from_state``). Any other mismatch is refused with one line.
+    ``Agent.from_state``). Any other mismatch is refused with one line (LearnerMismatchError).
     """
     a, b = options_of(ckpt), options_of(want)
     same_chooser = ckpt.chooser == want.chooser or (ckpt.chooser not in EXTENSION_CHOOSERS
@@ -64,5 +71,5 @@ def reconcile(ckpt: AgentConfig, want: AgentConfig) -> AgentConfig:
     if ckpt.learner == "thesis" and ckpt.transition_model == want.transition_model:
         return dataclasses.replace(ckpt, **b, chooser=want.chooser if not same_chooser else ckpt.chooser)
     diff = sorted(k for k in a if a[k] != b[k]) + ([] if same_chooser else ["chooser"])
-    raise ValueError(f"checkpoint was made by the {ckpt.learner} learner, this run uses the {want.learner} "
+    raise LearnerMismatchError(f"checkpoint was made by the {ckpt.learner} learner, this run uses the {want.learner} "
                      f"learner (differs in {', '.join(diff)}); only thesis -> another learner converts")

@@ -28,6 +28,7 @@ from server.app import create_app
 from server.cli import CliError
 from server.learner_flags import add_learner_arguments, add_tilt_axes_argument, with_learner
 from server.persistence import (
+    CheckpointMismatchError,
     Resume,
     Store,
     load_or_create_token,
@@ -183,9 +184,14 @@ def agent_from_checkpoint(header: dict[str, Any], arrays: dict[str, Any], source
                           cfg: Any) -> Agent:
     """The brain in a checkpoint; BadConfigError naming what is missing or wrong in it."""
     from brain import Agent
+    from brain.learner import LearnerMismatchError
 
     try:
         return Agent.from_state(header["agent"], arrays, expect=cfg)
+    except LearnerMismatchError as exc:  # a whole brain of another learner: not damaged, no fallback
+        raise CheckpointMismatchError(
+            f"{source}: {exc}; run with the flags or [agent] options it was made with, or start "
+            f"over with --fresh (keeps the old files)") from exc
     except KeyError as exc:
         raise BadConfigError(f"{source}: damaged checkpoint, {exc.args[0]!r} is missing") from exc
     except (ValueError, TypeError, IndexError) as exc:

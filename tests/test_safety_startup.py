@@ -67,9 +67,9 @@ def test_brain_that_is_a_directory(tmp_path: Path, capsys) -> None:
     refused(data, capsys, "brain.npz is a directory")
 
 
-def write_brain(data: Path, iterations: tuple[int, ...] = (1, 2)) -> Settings:
+def write_brain(data: Path, iterations: tuple[int, ...] = (1, 2), agent: dict | None = None) -> Settings:
     """Real checkpoints of this run's brain (sim robot, 3x3) at the given iterations."""
-    settings = Settings(data_dir=data, grid="3x3", fast=True, viser=False, token="t" * 32)
+    settings = Settings(data_dir=data, grid="3x3", fast=True, viser=False, token="t" * 32, agent=agent or {})
     robot = run.make_robot(settings)
     store = Store(data)
     resume = store.open_run({"grid": "3x3", "robot": robot_identity(robot.info)})
@@ -109,3 +109,18 @@ def test_damaged_checkpoint_without_a_good_prev_is_refused(tmp_path: Path, capsy
     damage(data / "brain.npz", **how)
     damage(data / "brain.npz.prev", **how)
     refused(data, capsys, "brain.npz", "damaged checkpoint", *words)
+
+
+def test_a_checkpoint_of_another_learner_is_refused_as_such_not_as_damaged(tmp_path: Path, capsys) -> None:
+    """A whole brain of another learner is not damaged: the start is refused with what to do,
+    and never falls back to brain.npz.prev, which here is an older thesis brain that the
+    thesis learner could read (it would silently drop the newer brain's learning)."""
+    data = tmp_path / "data"
+    write_brain(data, iterations=(1,))  # the thesis learner's: becomes brain.npz.prev below
+    write_brain(data, iterations=(2,), agent={"train_x": "goal"})  # converted to L8: custom
+    assert read_checkpoint(data / "brain.npz.prev")[0]["agent"]["config"]["learner"] == "thesis"
+    before = {n: (data / n).read_bytes() for n in ("brain.npz", "brain.npz.prev")}
+    line = refused(data, capsys, "brain.npz:", "made by the custom learner", "this run uses the thesis learner",
+                   "train_x", "--fresh")
+    assert "damaged" not in line and "previous" not in line
+    assert {n: (data / n).read_bytes() for n in before} == before
