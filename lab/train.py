@@ -44,7 +44,14 @@ import numpy as np
 
 from brain import Agent, AgentConfig, GridSpec, tilt_axes_problem
 from hardware.errors import BadConfigError
-from server.learner_flags import add_learner_arguments, add_tilt_axes_argument, continue_config, learner_options
+from server.learner_flags import (
+    add_learner_arguments,
+    add_parameter_arguments,
+    add_tilt_axes_argument,
+    continue_config,
+    learner_options,
+    parameter_options,
+)
 from core.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
@@ -369,6 +376,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_learner_arguments(p)
+    add_parameter_arguments(p)
     p.set_defaults(func=cmd_train)
 
 
@@ -393,7 +401,7 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
         check_tilt_axes(grid, info.tilt_axes)
         try:
             # the chooser: --chooser, else the learner preset's (extended names one), else AC
-            options = {"chooser": "ac", **learner_options(args)}
+            options = {"chooser": "ac", **learner_options(args), **parameter_options(args)}
             cfg = AgentConfig(grid=grid, ra=args.ra or 1, dim_x=info.dim_x, seed=args.seed,
                               generalize=True if args.generalize is None else args.generalize,
                               transition_model=args.transition_model or "success", **options)
@@ -412,8 +420,8 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
     agent_header, arrays, msg = adapt_to_body(header, arrays, list(info.servo_names))
     cfg_d = dict(agent_header["config"])
     # Experiment 2's variants may be switched on a trained brain; the arrays do not depend on them.
-    for name in ("chooser", "generalize"):
-        v = getattr(args, name)
+    # So may the thesis's parameters (a lower cap of eq 2.9 renormalises at the next update).
+    for name, v in {"chooser": args.chooser, "generalize": args.generalize, **parameter_options(args)}.items():
         if v is not None and cfg_d.get(name) != v:
             log.info("--brain: %s changed from %r to %r", name, cfg_d.get(name), v)
             cfg_d[name] = v

@@ -56,6 +56,41 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="G2: go-to plans a failed attempt as a retry from where it started (learning unchanged)")
 
 
+# The thesis's numeric parameters (section 3.2.1; the defaults are Experiment 1's values, which the
+# thesis "chose because they work", not tuned): flags for parameter studies. They are not learner
+# options, so they leave the learner's name alone: with other values it is still the thesis's
+# algorithm (or the preset's), and the values are in config.json and the checkpoint's config.
+PARAMETERS: dict[str, tuple[str, str]] = {
+    "gamma": ("--gamma", "discount of future reward, eq 2.1 (thesis 0.9)"),
+    "lam": ("--lam", "mass decay of a failed goal, eq 2.18 (thesis 0.8)"),
+    "max_ts": ("--max-ts", "cap of the transitions recorded per goal state, eq 2.9 (thesis 200)"),
+    "max_tsa": ("--max-tsa", "cap of the transitions recorded per state-action, eq 2.9 (thesis 20)"),
+}
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from exc
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
+def add_parameter_arguments(p: argparse.ArgumentParser) -> None:
+    """``--gamma``, ``--lam``, ``--max-ts``, ``--max-tsa``: the thesis's parameters (PARAMETERS);
+    their ranges are brain.AgentConfig's, whose message names the parameter."""
+    g = p.add_argument_group("thesis parameters (section 3.2.1; docs/algorithm.md, \"Parameters\")")
+    for name, (flag, text) in PARAMETERS.items():
+        g.add_argument(flag, dest=name, type=_finite, default=None, metavar="V", help=text)
+
+
+def parameter_options(args: argparse.Namespace) -> dict[str, float]:
+    """The AgentConfig fields the parameter flags that were given ask for."""
+    return {k: getattr(args, k) for k in PARAMETERS if getattr(args, k, None) is not None}
+
+
 def add_tilt_axes_argument(p: argparse.ArgumentParser) -> None:
     """``--tilt-axes 2|3`` of train and run: a sensor option of the simulated body, not a learner
     option (L7 up/down sight, docs/algorithm.md); None when not given (2, the thesis)."""
@@ -104,8 +139,10 @@ def continue_config(cfg_d: dict[str, Any], args: argparse.Namespace) -> dict[str
 
 
 def with_learner(settings: Any, args: argparse.Namespace) -> Any:
-    """Daemon settings with the learner flags merged into ``[agent]`` (flags win, then [agent])."""
+    """Daemon settings with the learner and parameter flags merged into ``[agent]`` (flags win,
+    then [agent])."""
     default = {} if args.learner else learner_options(args, default=True)
-    given = learner_options(args, default=False)  # the named preset, the option flags, --chooser
+    # the named preset, the option flags, --chooser, and the parameter flags
+    given = {**learner_options(args, default=False), **parameter_options(args)}
     agent = {**default, **settings.agent, **given}
     return settings.model_copy(update={"agent": agent})

@@ -26,7 +26,7 @@ from hardware.robot import Robot, RobotInfo
 from server.api_history import experiment_spec
 from server.app import create_app
 from server.cli import CliError
-from server.learner_flags import add_learner_arguments, add_tilt_axes_argument, with_learner
+from server.learner_flags import add_learner_arguments, add_parameter_arguments, add_tilt_axes_argument, with_learner
 from server.persistence import (
     CheckpointMismatchError,
     Resume,
@@ -73,6 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--compare", type=Path, action="append", default=None, metavar="DIR",
                    help="a `curiosom experiment` output to overlay on the dashboard's charts (repeatable)")
     add_learner_arguments(p, chooser=True)
+    add_parameter_arguments(p)
     p.set_defaults(func=cmd_run)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from brain import Agent
 from brain.learner import PRESETS
 from hardware.sim import CRAWLER_XML
 from server.cli import main as cli_main
@@ -148,3 +149,40 @@ def test_the_extended_preset_brings_its_chooser_and_chooser_overrides_it(tmp_pat
     ns = argparse.Namespace(learner="extended", chooser=None, **{k: None for k in (
         "edge_postures", "edge_threshold", "sa_mass", "decay_start", "ts_init", "fail_value")})
     assert learner_options(ns)["chooser"] == "mass"
+
+
+def test_thesis_parameter_flags_reach_the_brain_and_bad_values_get_one_line(tmp_path: Path, capsys):
+    run = tmp_path / "caps"
+    p = _train(capsys, run, "--max-tsa", "100", "--max-ts", "1000", "--gamma", "0.95", "--lam", "0.7")
+    assert p.returncode == 0, p.stderr
+    cfg = _agent_cfg(run)
+    assert (cfg["max_tsa"], cfg["max_ts"], cfg["gamma"], cfg["lam"]) == (100, 1000, 0.95, 0.7)
+    assert cfg["learner"] == "thesis"  # parameters are not learner options: the algorithm is the thesis's
+    header, arrays = read_checkpoint(run / "brain.npz")
+    agent = Agent.from_state(header["agent"], arrays)  # the brain that continues uses them
+    assert (agent.planner.max_tsa, agent.planner.max_ts, agent.planner.gamma, agent.som.lam) == (
+        100, 1000, 0.95, 0.7)
+    thesis = tmp_path / "thesis"
+    assert _train(capsys, thesis).returncode == 0
+    assert (_agent_cfg(thesis)["max_tsa"], _agent_cfg(thesis)["gamma"]) == (20, 0.9)
+    # --brain continues with the new value of a parameter given on the command line.
+    more = tmp_path / "more"
+    assert _train(capsys, more, "--brain", str(thesis), "--max-tsa", "40").returncode == 0
+    assert _agent_cfg(more)["max_tsa"] == 40 and _agent_cfg(more)["max_ts"] == 200
+    _one_error_line(_train(capsys, tmp_path / "a", "--gamma", "1"), "gamma must be in [0, 1)")
+    _one_error_line(_train(capsys, tmp_path / "b", "--max-tsa", "1"), "max_tsa must be >= 2")
+    with pytest.raises(SystemExit) as exc:
+        _train(capsys, tmp_path / "c", "--lam", "nan")
+    assert exc.value.code == 2 and "--lam" in capsys.readouterr().err
+    assert not any((tmp_path / d).exists() for d in "abc")
+
+
+def test_run_parameter_flags_merge_into_agent_settings(tmp_path: Path):
+    from server.learner_flags import add_parameter_arguments
+
+    p = argparse.ArgumentParser()
+    add_learner_arguments(p, chooser=True)
+    add_parameter_arguments(p)
+    s = settings_for(tmp_path, agent={"max_tsa": 50, "gamma": 0.8})
+    merged = with_learner(s, p.parse_args(["--max-tsa", "100"])).agent
+    assert merged == {"max_tsa": 100, "gamma": 0.8}  # the flag wins over [agent]; the rest is kept
