@@ -23,6 +23,7 @@ from lab.stats import (bootstrap_band, bootstrap_ci, cliffs_delta, detectable, e
                        wilcoxon)
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
+POSTURE_NAMES = ("back", "belly", "left", "right", "sitting", "standing", "other")  # hardware.sim.truth
 STATE_POINTS = (100, 500, 1000, 2000)
 CURVE_POINTS = 250  # iterations per setting kept in results.json "curves" (the dashboard's --compare)
 THRESHOLD = 0.5
@@ -72,6 +73,7 @@ class SettingData:
 
 def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[SettingData]]:
     from lab.experiment import CELL_NAME, CELLS_DIR, SPEC_NAME
+    from lab.train import METRICS_NAME
 
     spec = json.loads((d / SPEC_NAME).read_text())
     settings = []
@@ -81,9 +83,77 @@ def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[Set
             res = json.loads(p.read_text())
             if res["seed"] not in spec.get("seeds", []):
                 continue
+            if "postures" not in res and (p.parent / METRICS_NAME).is_file():
+                res["postures"] = posture_time(p.parent / METRICS_NAME)
             (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
         settings.append(sd)
     return spec, settings
+
+
+def posture_time(metrics: Path) -> dict[str, Any] | None:
+    """Where a training cell's body spent its iterations, from its metrics.jsonl (the simulator's
+    ground-truth posture of each iteration): the share of each posture, of the two most visited
+    together, and of the posture changes that went either way between the most frequent pair.
+    None without ground truth (a real robot's run)."""
+    counts: dict[str, int] = {}
+    pairs: dict[tuple[str, str], int] = {}
+    last = None
+    for line in metrics.read_text().splitlines():
+        if not line.strip():
+            continue
+        posture = json.loads(line).get("posture")
+        if posture is None:
+            return None
+        counts[posture] = counts.get(posture, 0) + 1
+        if last is not None and posture != last:
+            key = tuple(sorted((last, posture)))
+            pairs[key] = pairs.get(key, 0) + 1  # type: ignore[index]
+        last = posture
+    n = sum(counts.values())
+    if not n:
+        return None
+    changes = sum(pairs.values())
+    top = max(pairs, key=lambda k: pairs[k]) if pairs else None
+    return {"iterations": n, "share": {k: v / n for k, v in counts.items()},
+            "top2": sum(sorted(counts.values())[-2:]) / n,
+            "top_pair": list(top) if top else None, "top_pair_share": pairs[top] / changes if top else None}
+
+
+def posture_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Where learning spent its time, per training setting with ground truth (mean over seeds)."""
+    found = []
+    for sd in (s for s in settings if s.is_train):
+        got = [c["postures"] for c in sd.cells if c.get("postures")]
+        if not got:
+            continue
+        share = {k: float(np.mean([g["share"].get(k, 0.0) for g in got])) for k in POSTURE_NAMES}
+        pair = [g["top_pair_share"] for g in got if g["top_pair_share"] is not None]
+        res = {"seeds": len(got), "share": share, "top2": float(np.mean([g["top2"] for g in got])),
+               "top_pair_share": float(np.mean(pair)) if pair else None,
+               "top2_by_seed": [g["top2"] for g in got]}
+        results.setdefault(sd.name, {})["postures"] = res
+        found.append((sd.name, res))
+    if not found:
+        return []
+    cols = [k for k in POSTURE_NAMES if k != "standing" or any(r["share"]["standing"] > 0 for _, r in found)]
+    pct = (lambda v: "–" if v is None else f"{100 * v:.0f} %")
+    rows = [[name, str(r["seeds"]), *(pct(r["share"][k]) for k in cols), pct(r["top2"]), pct(r["top_pair_share"])]
+            for name, r in found]
+    tests = []
+    (base, b0), rest = found[0], found[1:]
+    for name, r in rest:  # each setting's two-most-visited shares against the first setting's, over seeds
+        c = compare(r["top2_by_seed"], b0["top2_by_seed"])
+        r["top2_vs_first"] = {"against": base, **c}
+        tests.append(f"- {name} vs {base}, two most visited: {pct(r['top2'])} vs {pct(b0['top2'])}, "
+                     f"p = {fmt_p(c['p'])}, δ = {c['cliffs_delta']:.2f} (two-sided Mann–Whitney U over seeds).")
+    return ["## Where learning spent its time", "",
+            "Every training iteration of a cell by the simulator's ground-truth posture after it "
+            "(`metrics.jsonl`), as a share of the cell's iterations, mean over seeds. *Two most visited*: "
+            "the cell's two commonest postures together. *Changes within one pair*: of the iterations that "
+            "changed posture, the share that went either way between the cell's most frequent pair (such "
+            "as belly and left). A learner that practises the whole body scores low on both.", "",
+            *_md_table(["setting", "seeds", *cols, "two most visited", "changes within one pair"], rows), "",
+            *([*tests, ""] if tests else [])]
 
 
 def thesis_rows() -> dict[str, Any]:
@@ -878,6 +948,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += states_section(settings, rows_data, results)
     lines += goto_section(exp_name if one else "", settings, rows_data, results)
     lines += belief_section(settings, results)
+    lines += posture_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
     lines += drift_section(settings, results)
     lines += unit_section(settings, results)

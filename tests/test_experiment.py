@@ -209,6 +209,12 @@ def test_report_has_every_part(tiny_run):
     for png in ("curves.png", "p_fail.png", "regain-pt.png"):
         assert (out / png).stat().st_size > 1000
     data = json.loads((out / "results.json").read_text())
+    # where learning spent its time, recounted here from the cells' own ground-truth postures
+    assert "## Where learning spent its time" in text and "- pt vs ref, two most visited:" in text
+    assert data["settings"]["ref"]["postures"]["seeds"] == 2
+    assert data["settings"]["ref"]["postures"]["share"]["back"] == pytest.approx(np.mean([
+        np.mean([json.loads(ln)["posture"] == "back" for ln in (out / f"cells/ref/seed-{s}/metrics.jsonl")
+                 .read_text().splitlines()]) for s in (0, 1)]))
     assert data["settings"]["ref"]["states"]["8"] == [
         json.loads((out / f"cells/ref/seed-{s}/metrics.jsonl").read_text().splitlines()[7])["visited_states"]
         for s in (0, 1)]
@@ -640,3 +646,18 @@ def test_the_summary_gives_each_continuation_its_drift(monkeypatch, tmp_path):
     monkeypatch.setattr(report, "timing", lambda s: [""] * 4)
     text = report.summary_markdown([tmp_path])
     assert "- long: 2 of 3 fell." in text and "- same: 0 of 3 fell." in text and "- PT:" not in text
+
+
+def test_posture_time_counts_shares_the_two_most_visited_and_the_commonest_pair(tmp_path):
+    from lab.report import posture_time
+
+    seq = ["back"] * 4 + ["belly", "left", "belly", "left", "belly", "right", "back", "sitting"]
+    m = tmp_path / "metrics.jsonl"
+    m.write_text("".join(json.dumps({"iteration": i + 1, "posture": p}) + "\n" for i, p in enumerate(seq)))
+    got = posture_time(m)
+    assert got["iterations"] == 12 and got["share"]["back"] == 5 / 12 and got["share"]["belly"] == 3 / 12
+    assert got["top2"] == 8 / 12  # back 5 + belly 3
+    # 8 changes: back-belly, belly-left x4, belly-right, right-back, back-sitting; belly<->left is 4 of 8
+    assert got["top_pair"] == ["belly", "left"] and got["top_pair_share"] == 4 / 8
+    m.write_text(json.dumps({"iteration": 1, "state": 3}) + "\n")  # a real robot's log: no ground truth
+    assert posture_time(m) is None
