@@ -428,24 +428,31 @@ class Store:
             return False
         return True
 
-    def set_estop(self, engaged: bool, why: str = "") -> bool:
+    def set_estop(self, engaged: bool, why: str = "", durable: bool = True) -> bool:
         """Persist the E-stop: a daemon restarted by systemd or by hand must not start moving.
 
-        Engaging needs no free space: the marker written in advance is filled in place and
-        renamed to ``estop`` (an empty ``estop`` is created if there is none). Releasing
-        renames it back, so the next E-stop finds it ready. Never raises; False (and
-        ``storage_error``) when the disk did not take it.
+        Engaging needs no free space: the marker written in advance is renamed to ``estop``
+        (an empty ``estop`` is created if there is none) and then filled in place with the
+        time and reason. Releasing renames it back, so the next E-stop finds it ready. Never
+        raises; False (and ``storage_error``) when the disk did not take it.
+
+        ``durable=False`` only renames: no fsync, so it takes microseconds and can come before
+        the torque-off. From then on a restarted daemon (after a crash or kill) finds the
+        marker; the call with ``durable=True`` that follows also survives a power cut.
         """
         path, ready = self.dir / ESTOP_NAME, self.dir / ESTOP_READY
         try:
             if engaged:
                 if not self.estop_engaged:
-                    with contextlib.suppress(OSError):  # the text is a nicety, the name is the marker
-                        _overwrite(ready, _estop_text(why))
                     try:
                         os.replace(ready, path)
                     except FileNotFoundError:  # none prepared: an empty file needs no data block
                         os.close(os.open(path, os.O_WRONLY | os.O_CREAT, FILE_MODE))
+                if not durable:
+                    return True
+                with contextlib.suppress(OSError):  # the text is a nicety, the name is the marker
+                    if path.stat().st_size == ESTOP_SIZE:
+                        _overwrite(path, _estop_text(why))
                 fsync_dir(self.dir)
             elif self.estop_engaged:
                 if path.is_file() and path.stat().st_size == ESTOP_SIZE and not ready.exists():

@@ -397,6 +397,9 @@ class Runtime:
         self._stop_epoch += 1
         self._stopped = True
         self._permit.revoke()
+        # The marker's name before anything else (a rename, no fsync): a daemon that dies from
+        # here on, even before torque-off returns, restarts stopped. Made durable below.
+        self.store.set_estop(True, "E-stop", durable=False)
         if self._closed:  # shutting down turns torque off anyway; keep the stop for the restart
             self.store.set_estop(True, "E-stop during shutdown")
             return

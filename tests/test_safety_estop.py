@@ -110,8 +110,20 @@ class Rig:
                 break
             threading.Event().wait(0.002)
         assert self.runtime.mode == "stopped"
+        # The bus is held in this hook, so no torque-off can have returned: the marker must
+        # appear anyway (the stop writes it in the same step that set the mode).
+        for _ in range(50):  # 0.1 s, far less than a torque-off's bound (STOP_STEP_TIMEOUT)
+            if (self.store.dir / ESTOP_NAME).exists():
+                break
+            threading.Event().wait(0.002)
+        self.assert_marked()
         with self.bus.lock:
             self.boundary = len(self.bus.writes)
+
+    def assert_marked(self) -> None:
+        """The marker is on disk from the stop's first step, before torque-off returns, so a
+        daemon killed at any later instant restarts stopped."""
+        assert (self.store.dir / ESTOP_NAME).exists(), "E-stop marker not written before the first await"
 
     def fire_later(self, loop: asyncio.AbstractEventLoop, delay: float) -> None:
         loop.call_later(delay, lambda: loop.create_task(self.fire_in_loop()))
@@ -123,6 +135,7 @@ class Rig:
         self.stop_task = asyncio.get_running_loop().create_task(self.runtime.stop())
         await asyncio.sleep(0)  # the stop's first step runs now (and may cancel this very task)
         assert self.runtime.mode == "stopped"
+        self.assert_marked()
 
     def wrap(self, obj: Any, name: str, when: str) -> None:
         """Fire once, just ``before`` or ``after`` the next ``obj.name()``."""
