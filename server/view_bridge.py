@@ -10,7 +10,8 @@ through the daemon's own port (``/view/``, ``server/app.py``), behind the same H
 token checks as the rest of the API. The proxy adds a secret header to the upstream handshake
 of an authenticated client only, and the view's buttons call back only for a connection that
 carried it: a page talking to viser's port directly, or an unauthenticated client through the
-proxy, can watch but never move the robot.
+proxy, can watch but never move the robot, and its GUI updates are dropped before viser
+applies them to the shared controls (``ViserView._guard_incoming``).
 """
 from __future__ import annotations
 

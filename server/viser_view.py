@@ -469,6 +469,11 @@ def _load_model(model: str | Path | mujoco.MjModel) -> mujoco.MjModel:
 
 
 # ----------------------------------------------------------------------------- the view
+# viser messages a client may never trigger here, whoever it is: a share tunnel would put the
+# view (and its buttons) on the internet.
+NEVER_FROM_CLIENTS = ("ShareUrlRequest", "ShareUrlDisconnect")
+
+
 class ViserView:
     """A viser 3D view of the robot and the maps; every public method is thread-safe and cheap.
 
@@ -525,6 +530,7 @@ class ViserView:
         self._gui_quiet = False  # set while the view itself sets a GUI value
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self._guard_incoming()
         self._build_scene()
         self._collapsed = bool(collapsed)
         self._build_gui(list(postures))
@@ -914,6 +920,40 @@ class ViserView:
             finally:
                 self._gui_quiet = False
         self._put("replay", None if self._replay_live.value else int(self._replay_slider.value))
+
+    def _guard_incoming(self) -> None:
+        """Drop every message an unauthorized client sends before viser acts on it.
+
+        A press calls back only for an authorized client (``_press``), but viser applies a
+        client's ``GuiUpdateMessage`` to the shared GUI state itself, for any field: a page on
+        another site could pick the value of the go-to dropdown that the operator's next press
+        sends, or overwrite a button's callbacks so that Pause does nothing. So with a
+        ``control_header`` the server-wide handlers (GUI updates, clicks, forms, uploads) see
+        only authorized clients; a client's own camera (per-connection handlers) still works, so
+        the view can be watched. A share-tunnel request is dropped from every client: the view
+        is never put on the internet. Fails closed: viser internals it cannot find refuse to
+        start the view (the daemon then runs without it).
+        """
+        ws = getattr(self.server, "_websock_server", None)
+        dispatch = getattr(ws, "_handle_incoming_message", None)
+        handlers = getattr(ws, "_incoming_handlers", None)
+        if dispatch is None or not isinstance(handlers, dict):
+            raise RuntimeError(f"viser {viser.__version__}: cannot guard its incoming messages; "
+                               "the 3D view is not started")
+
+        async def guarded(client_id: int, message: Any) -> None:
+            kind = type(message).__name__
+            if kind in NEVER_FROM_CLIENTS:
+                self.refused += 1
+                log.warning("3D view: %s from client %s dropped", kind, client_id)
+                return
+            if type(message) in handlers and not self.client_authorized(client_id):
+                self.refused += 1
+                log.info("3D view: %s from unauthenticated client %s dropped", kind, client_id)
+                return
+            await dispatch(client_id, message)
+
+        ws._handle_incoming_message = guarded
 
     def client_authorized(self, client_id: int | None) -> bool:
         """Whether the viser client ``client_id`` may press buttons (see ``control_header``).

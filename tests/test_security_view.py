@@ -159,3 +159,48 @@ def test_a_closed_view_socket_leaves_no_connection_behind(real) -> None:
         assert wait_until(lambda: len(live) == before + 1, 5)
     # the browser went away: the proxy closes its upstream connection too
     assert wait_until(lambda: len(live) == before, 10), f"{len(live)} viser connections, {before} before"
+
+
+def _controls(ws: ClientConnection) -> dict[str, str]:
+    """The view's GUI elements (buttons, the dropdown) by label, from the messages it sends."""
+    found: dict[str, str] = {}
+    deadline = time.monotonic() + 15
+    while not {"Pause", "Posture"} <= set(found) and time.monotonic() < deadline:
+        for m in _frames(ws, 0.5):
+            if m.get("type") in ("GuiButtonMessage", "GuiDropdownMessage"):
+                found[m["props"]["label"]] = m["uuid"]
+    assert {"Pause", "Posture"} <= set(found), sorted(found)
+    return found
+
+
+def test_a_foreign_page_cannot_tamper_with_the_view_controls_or_share_the_view(real) -> None:
+    """viser applies a client's GUI update to the shared state for any field: without the guard a
+    page on another site picked where the operator's next go-to went (the dropdown's value) and
+    disabled Pause (its callbacks overwritten). Such messages are dropped before viser sees them,
+    and no client may open a share tunnel."""
+    view = real.view.view
+    shares: list[int] = []
+    view.server.request_share_url = lambda *a, **k: shares.append(1)  # viser's share handler calls this
+    posture = view._dd_posture.value
+    before = view.refused
+    direct = real.runtime.viser_url.replace("http://", "ws://")
+    with connect(direct, subprotocols=[SUBPROTOCOL], origin="http://evil.example", open_timeout=10) as ws:
+        ids = _controls(ws)
+        other = next(p for p in ("sitting", "belly", "left") if p != posture)
+        ws.send(msgpack.encode({"type": "GuiUpdateMessage", "uuid": ids["Posture"], "updates": {"value": other}}))
+        ws.send(msgpack.encode({"type": "GuiUpdateMessage", "uuid": ids["Pause"], "updates": {"update_cb": []}}))
+        ws.send(msgpack.encode({"type": "ShareUrlRequest"}))
+        wait_until(lambda: view.refused >= before + 3 or view._dd_posture.value != posture, 5)
+    assert view._dd_posture.value == posture, "a foreign page changed the go-to dropdown"
+    assert view.refused >= before + 3, view.refused - before
+    # an operator (token) still pauses with the view's button, and may not share it either
+    r = httpx.post(real.url + "/api/resume", headers={"Authorization": f"Bearer {REAL_TOKEN}"}, timeout=10)
+    assert r.status_code == 200, r.text
+    assert wait_until(lambda: real.runtime.mode == "learning", 10), real.runtime.mode
+    with _view_ws(real, f"?token={REAL_TOKEN}") as ws:
+        _press(ws, "Pause")
+        assert wait_until(lambda: real.runtime.mode == "paused", 10), "Pause lost its callback"
+        ws.send(msgpack.encode({"type": "ShareUrlRequest"}))
+        _frames(ws, 0.5)
+    time.sleep(0.3)
+    assert shares == [], "a client opened a share tunnel"
