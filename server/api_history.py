@@ -38,6 +38,9 @@ from server.commands import Posture, Strict
 from server.deps import Authorized, RuntimeDep, SettingsDep
 from server.persistence import CONFIG_NAME, DB_NAME
 from server.runtime import InvalidTargetError
+from server.settings import MAX_SPEED, MIN_SPEED
+
+INT64 = 2 ** 63  # SQLite's integers: a query bound outside them is a 422, not an OverflowError
 
 router = APIRouter(prefix="/api")
 
@@ -342,7 +345,7 @@ def _events(db: Path, before: int | None, limit: int) -> list[dict[str, Any]]:
 
 @router.get("/events")
 async def events(runtime: RuntimeDep, run: str = Query(CURRENT, description="run name from /api/runs"),
-                 before: int | None = Query(None, ge=1, description="events with id < before"),
+                 before: int | None = Query(None, ge=1, lt=INT64, description="events with id < before"),
                  limit: int = Query(200, ge=1, le=2000)) -> dict[str, Any]:
     """Newest first, each with the last iteration before it; ``next`` is the ``before`` of the
     following page (None at the end)."""
@@ -356,7 +359,7 @@ async def runs(runtime: RuntimeDep) -> dict[str, Any]:
 
 
 @router.get("/runs/{name}/metrics")
-async def run_metrics(runtime: RuntimeDep, name: str, since: int = Query(-1, description="iterations > since"),
+async def run_metrics(runtime: RuntimeDep, name: str, since: int = Query(-1, ge=-INT64, lt=INT64, description="iterations > since"),
                       limit: int = Query(10_000, ge=1, le=100_000)) -> dict[str, Any]:
     db = _run_dir(runtime, name) / DB_NAME
     rows = await asyncio.to_thread(
@@ -373,7 +376,7 @@ async def experiments(settings: SettingsDep) -> dict[str, Any]:
 
 @router.get("/experiments/{exp_id}/curves")
 async def experiment_curves(settings: SettingsDep, exp_id: int, setting: str,
-                            since: int = Query(-1, description="iterations > since"),
+                            since: int = Query(-1, ge=-INT64, lt=INT64, description="iterations > since"),
                             limit: int = Query(10_000, ge=1, le=100_000)) -> dict[str, Any]:
     """One setting's curves per iteration over its seeds: for visited/unvisited states and
     state-actions and the mean failure probability, the mean (``key``) and the smallest and
@@ -439,8 +442,9 @@ async def set_speed(runtime: RuntimeDep, body: SpeedBody) -> dict[str, Any]:
     if not callable(getattr(robot, "set_speed", None)):
         raise HTTPException(status.HTTP_409_CONFLICT, "only the simulator's speed can be set; a real robot moves in real time")
     speed = body.speed
-    if speed != "fast" and not 0 < float(speed) <= 1000:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"speed must be in (0, 1000] or 'fast', not {speed}")
+    if speed != "fast" and not MIN_SPEED <= float(speed) <= MAX_SPEED:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT,
+                            f"speed must be in [{MIN_SPEED:g}, {MAX_SPEED:g}] or 'fast', not {speed}")
     try:
         robot.set_speed(None if speed == "fast" else float(speed))
     except BadConfigError as exc:

@@ -15,12 +15,14 @@ from pathlib import Path
 from typing import Any, Literal
 from urllib.parse import urlencode
 
+import httpx
 from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, WebSocket, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ValidationError
 
+from server.api_history import INT64
 from server.api_history import router as history_router
 from server.commands import Command, GotoBody, Strict, run_command
 from server.deps import Authorized, RuntimeDep, SettingsDep, host_allowed, origin_allowed, token_ok
@@ -112,7 +114,6 @@ E401 = {401: {"model": ErrorOut, "description": "missing or wrong bearer token"}
 E409 = {409: {"model": ErrorOut, "description": "the current mode cannot take this command"}}
 E422 = {422: {"model": ValidationErrorOut, "description": "invalid parameters or body; nothing changed"}}
 METRICS_PAGE = 1000  # the most rows one GET /api/metrics returns
-INT64 = 2 ** 63  # SQLite's integers
 
 
 class ConfigOut(BaseModel):
@@ -279,6 +280,8 @@ async def _ws_command(runtime: Runtime, settings: Settings, text: str,
             raise ValueError("a command is a JSON object")
     except ValueError as exc:
         return {"type": "error", "detail": f"bad JSON: {exc}"}
+    except RecursionError:
+        return {"type": "error", "detail": "bad JSON: nested too deeply"}
     cmd_fields = {k: data.pop(k) for k in ("cmd", "token") if k in data}
     try:
         command = WsCommand(**cmd_fields)
@@ -327,7 +330,14 @@ async def view_page(request: Request, path: str, settings: SettingsDep, token: s
         response = RedirectResponse(target, status.HTTP_303_SEE_OTHER)
         response.set_cookie(COOKIE, bridge.cookie_value, httponly=True, samesite="strict", path="/view")
         return response
-    upstream = await bridge.fetch(path, request.url.query)
+    if any(ord(c) < 0x20 or c == "\x7f" for c in path):  # no file of viser's page has one
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such file in the 3D view")
+    try:
+        upstream = await bridge.fetch(path, request.url.query)
+    except httpx.InvalidURL as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such file in the 3D view") from exc
+    except httpx.HTTPError as exc:
+        raise HTTPException(status.HTTP_502_BAD_GATEWAY, f"the 3D view did not answer: {type(exc).__name__}") from exc
     keep = {k: v for k, v in upstream.headers.items() if k.lower() in ("content-type", "cache-control")}
     return Response(upstream.content, upstream.status_code, keep)
 
@@ -366,9 +376,14 @@ async def _validation_error(_request: Request, exc: RequestValidationError) -> J
     return JSONResponse({"detail": detail}, status.HTTP_422_UNPROCESSABLE_CONTENT)
 
 
+# Only our own pages may frame ours (the dashboard frames /view/): a page of another site
+# cannot lay the dashboard under its own (clickjacking).
+FRAME_HEADERS = [(b"x-frame-options", b"SAMEORIGIN"), (b"content-security-policy", b"frame-ancestors 'self'")]
+
+
 class HostCheck:
     """Refuse every request whose Host is not one of our names (DNS rebinding), HTTP and
-    websocket alike, before any route runs."""
+    websocket alike, before any route runs; every HTTP answer says who may frame it."""
 
     def __init__(self, app: Any, settings: Settings) -> None:
         self.app = app
@@ -387,7 +402,15 @@ class HostCheck:
                                                    "names (see allowed_hosts)"}, status.HTTP_400_BAD_REQUEST)
                 await response(scope, receive, send)
                 return
-        await self.app(scope, receive, send)
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def framed(message: dict[str, Any]) -> None:
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", ()), *FRAME_HEADERS]}
+            await send(message)
+        await self.app(scope, receive, framed)
 
 
 # ------------------------------------------------------------------ app

@@ -51,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    # websockets logs every handshake header at DEBUG, the 3D view's control secret among them
+    # (server/view_bridge.py): never in the journal, even with -v.
+    logging.getLogger("websockets").setLevel(max(logging.INFO, logging.getLogger("websockets").level))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -32,7 +32,8 @@ def token_ok(settings: Settings, given: str | None) -> bool:
     """Constant-time comparison, so the token cannot be guessed byte by byte from timing."""
     if not given or settings.token is None:
         return False
-    return secrets.compare_digest(given.encode(), settings.token.encode())
+    # surrogatepass: a lone surrogate (valid in JSON, not in UTF-8) is just a wrong token
+    return secrets.compare_digest(given.encode("utf-8", "surrogatepass"), settings.token.encode())
 
 
 def require_token(conn: HTTPConnection, settings: SettingsDep,

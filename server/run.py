@@ -35,7 +35,7 @@ from server.persistence import (
     robot_identity,
 )
 from server.runtime import Runtime
-from server.settings import Settings, load_settings
+from server.settings import MAX_SPEED, MIN_SPEED, Settings, load_settings
 
 if TYPE_CHECKING:
     from brain import Agent
@@ -108,8 +108,8 @@ def _speed(text: str) -> float | str:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"a number > 0 or 'fast', not {text!r}") from None
-    if not (value > 0 and value <= 1000):
-        raise argparse.ArgumentTypeError(f"a number in (0, 1000] or 'fast', not {text!r}")
+    if not (MIN_SPEED <= value <= MAX_SPEED):
+        raise argparse.ArgumentTypeError(f"a number in [{MIN_SPEED:g}, {MAX_SPEED:g}] or 'fast', not {text!r}")
     return value
 
 

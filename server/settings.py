@@ -22,6 +22,9 @@ from hardware.errors import BadConfigError
 RobotKind = Literal["sim", "dynamixel"]
 TOKEN_ENV = "CURIOSOM_TOKEN"
 MIN_TOKEN_LEN = 16
+# The simulator's pace, simulated seconds per real second (--speed, POST /api/speed): below
+# 0.01 a one-second move would take minutes of wall time and the loop would look hung.
+MIN_SPEED, MAX_SPEED = 0.01, 1000.0
 
 
 def default_data_dir(env: dict[str, str] | None = None) -> Path:

@@ -51,6 +51,87 @@ def test_metrics_since_out_of_range_is_422(sim, since: str) -> None:
     assert client.get("/api/metrics", params={"since": str(2 ** 63 - 1)}).json()["metrics"] == []
 
 
+@pytest.mark.parametrize("path, params", [
+    ("/api/events", {"before": "9223372036854775808"}),
+    ("/api/runs/current/metrics", {"since": "99999999999999999999"}),
+    ("/api/runs/current/metrics", {"since": str(-2 ** 63 - 1)}),
+    ("/api/experiments/0/curves", {"setting": "a", "since": str(2 ** 63)}),
+])
+def test_history_bounds_past_sqlite_integers_are_422(sim, path: str, params: dict[str, str]) -> None:
+    client, _ = sim
+    r = client.get(path, params=params)
+    assert r.status_code == 422, (r.status_code, r.text)  # was 500: an OverflowError in SQLite
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory: pytest.TempPathFactory):
+    from tests.test_web_support import RealDaemon
+
+    d = RealDaemon(tmp_path_factory.mktemp("security-real"), viser=True)
+    try:
+        assert d.view is not None and d.view.running
+        yield d
+    finally:
+        d.stop()
+
+
+def test_a_control_character_in_a_view_path_is_404_not_500(real) -> None:
+    for bad in ("%00", "a%0Ab", "%7F"):
+        r = httpx.get(real.url + "/view/" + bad, timeout=10)
+        assert r.status_code == 404, (bad, r.status_code, r.text)
+    assert httpx.get(real.url + "/view/", timeout=10).status_code == 200  # viser's page itself
+
+
+def test_only_our_own_pages_may_frame_ours(real) -> None:
+    for path in ("/", "/api/status", "/view/"):
+        r = httpx.get(real.url + path, timeout=10)
+        assert r.headers.get("x-frame-options") == "SAMEORIGIN", (path, dict(r.headers))
+        assert r.headers.get("content-security-policy") == "frame-ancestors 'self'", path
+
+
+def test_debug_logging_never_shows_handshake_headers() -> None:
+    import logging
+
+    from server.cli import main
+
+    logging.getLogger("websockets").setLevel(logging.DEBUG)
+    assert main(["-v"]) == 2  # no command: help, after the logging is set up
+    assert logging.getLogger("websockets").getEffectiveLevel() >= logging.INFO
+
+
+def test_a_surrogate_token_or_deep_json_on_the_websocket_gets_an_error_reply(real) -> None:
+    """Both used to close the socket without a word (real uvicorn; a receive that times out
+    fails the test instead of hanging it)."""
+    from websockets.sync.client import connect
+
+    def reply(ws: Any, kind: str) -> dict[str, Any]:
+        for _ in range(200):
+            msg = json.loads(ws.recv(timeout=10))
+            if msg["type"] == kind:
+                return msg
+        raise AssertionError(f"no {kind!r} reply")
+
+    with connect(real.url.replace("http://", "ws://") + "/ws", open_timeout=10) as ws:
+        reply(ws, "hello")
+        ws.send('{"cmd": "resume", "token": "\\ud800"}')
+        assert "token" in reply(ws, "error")["detail"]
+        ws.send("[" * 20000 + "]" * 20000)
+        assert "nested" in reply(ws, "error")["detail"]
+        ws.send('{"cmd": "pause", "token": "nope"}')  # still connected, still answering
+        assert reply(ws, "error")["cmd"] == "pause"
+
+
+@pytest.mark.parametrize("speed", [1e-300, 5e-324, 0.009])
+def test_a_speed_too_slow_to_move_is_422(sim, speed: float) -> None:
+    client, runtime = sim
+    before = runtime.robot.t_scale
+    r = client.post("/api/speed", json={"speed": speed}, headers=H)
+    assert r.status_code == 422 and "0.01" in r.text, r.text
+    assert runtime.robot.t_scale == before
+    assert client.post("/api/speed", json={"speed": 0.01}, headers=H).status_code == 200
+    assert client.post("/api/speed", json={"speed": "fast"}, headers=H).status_code == 200
+
+
 def test_openapi_lists_real_status_codes_and_goto_exactly_one(sim) -> None:
     client, _ = sim
     paths = client.get("/openapi.json").json()["paths"]
