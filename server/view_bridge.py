@@ -69,6 +69,7 @@ class ViewBridge:
             model = BIOLOID_XML
         controls = {"on_pause": lambda: self._command("pause"),
                     "on_resume": lambda: self._command("resume"),
+                    "on_stop": lambda: self._command("stop"),
                     "on_goto": lambda body: self._command("goto", body),
                     "control_header": (CONTROL_HEADER, self._control_secret)}
         # a full-sphere (3-axis) state space can also aim at standing on the head

@@ -481,7 +481,8 @@ class ViserView:
         host, port: where viser serves its page (``url`` has the address it really got).
         model: an MJCF path, an MJCF string, or a compiled ``mujoco.MjModel``.
         geometry: the state space's ``describe()`` dict (docs/interfaces.md), or None.
-        on_pause, on_resume: called with no arguments when the GUI buttons are pressed.
+        on_pause, on_resume, on_stop: called with no arguments when the GUI buttons are
+            pressed (on_stop: the red E-STOP, as ``POST /api/stop``).
         on_goto: called with a go-to body as for ``POST /api/goto``: ``{"posture": name}``,
             ``{"state": i}`` (clicking a tile) or ``{"cancel": True}``.
         rate_hz: the most pushes per second to the browsers.
@@ -500,6 +501,7 @@ class ViserView:
                  geometry: dict[str, Any] | None = None, *,
                  on_pause: Callable[[], Any] | None = None,
                  on_resume: Callable[[], Any] | None = None,
+                 on_stop: Callable[[], Any] | None = None,
                  on_goto: Callable[[dict[str, Any]], Any] | None = None,
                  rate_hz: float = 20.0, postures: tuple[str, ...] | list[str] = POSTURE_NAMES,
                  qpos_source: Callable[[], np.ndarray] | None = None,
@@ -512,7 +514,7 @@ class ViserView:
         self._qpos_source = qpos_source
         self._inbox: deque[str | dict[str, Any]] = deque(maxlen=256)  # raw protocol messages
         self._status: dict[str, Any] = {}
-        self._callbacks = {"pause": on_pause, "resume": on_resume, "goto": on_goto}
+        self._callbacks = {"pause": on_pause, "resume": on_resume, "stop": on_stop, "goto": on_goto}
         self._period = 1.0 / max(1.0, float(rate_hz))
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -884,6 +886,7 @@ class ViserView:
                             show_share_button=False, brand_color=(0x5F, 0xB3, 0xF9))
         self._status_md = gui.add_markdown("**mode** —  \n**iteration** —")
         with gui.add_folder("Control"):
+            self._btn_stop = gui.add_button("E-STOP", color="red", hint="torque off; learning stays stopped until Resume")
             self._btn_pause = gui.add_button("Pause", color="yellow")
             self._btn_resume = gui.add_button("Resume", color="green")
             self._dd_posture = gui.add_dropdown("Posture", options=postures, initial_value=postures[0])
@@ -899,6 +902,7 @@ class ViserView:
             self._replay_md = gui.add_markdown("live")
         self._replay_live.on_update(self._replay_changed)
         self._replay_slider.on_update(self._replay_changed)
+        self._btn_stop.on_click(lambda e: self._press(e, "stop"))
         self._btn_pause.on_click(lambda e: self._press(e, "pause"))
         self._btn_resume.on_click(lambda e: self._press(e, "resume"))
         self._btn_goto.on_click(lambda e: self._press(e, "goto", {"posture": self._dd_posture.value}))

@@ -204,3 +204,19 @@ def test_a_foreign_page_cannot_tamper_with_the_view_controls_or_share_the_view(r
         _frames(ws, 0.5)
     time.sleep(0.3)
     assert shares == [], "a client opened a share tunnel"
+
+
+def test_the_view_e_stop_stops_for_the_operator_only(real) -> None:
+    r = httpx.post(real.url + "/api/resume", headers={"Authorization": f"Bearer {REAL_TOKEN}"}, timeout=10)
+    assert r.status_code == 200, r.text
+    assert wait_until(lambda: real.runtime.mode == "learning", 10), real.runtime.mode
+    before = real.view.view.refused
+    with _view_ws(real, origin=real.url) as ws:  # no token: watch-only
+        _press(ws, "E-STOP")
+    assert wait_until(lambda: real.view.view.refused > before, 5), "the press never reached the view"
+    time.sleep(0.5)
+    assert real.runtime.mode == "learning" and not real.runtime.store.estop_engaged
+    with _view_ws(real, f"?token={REAL_TOKEN}") as ws:
+        _press(ws, "E-STOP")
+        assert wait_until(lambda: real.runtime.mode == "stopped", 10), real.runtime.mode
+    assert real.runtime.store.estop_engaged
