@@ -9,9 +9,11 @@ viser has no login and no Origin check, so it listens on 127.0.0.1 only and brow
 through the daemon's own port (``/view/``, ``server/app.py``), behind the same Host, Origin and
 token checks as the rest of the API. The proxy adds a secret header to the upstream handshake
 of an authenticated client only, and the view's buttons call back only for a connection that
-carried it: a page talking to viser's port directly, or an unauthenticated client through the
-proxy, can watch but never move the robot, and its GUI updates are dropped before viser
-applies them to the shared controls (``ViserView._guard_incoming``).
+carried it: an unauthenticated client through the proxy can watch but never move the robot,
+and its GUI updates are dropped before viser applies them to the shared controls
+(``ViserView._guard_incoming``). A second secret header goes with every relayed connection, and
+viser closes any connection without it before sending it anything: a page that talks to
+viser's port directly (another site, DNS rebinding) cannot even watch.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ from server.settings import Settings
 log = logging.getLogger(__name__)
 
 CONTROL_HEADER = "x-curiosom-view"  # upstream handshake header of an authenticated client
+RELAY_HEADER = "x-curiosom-relay"  # upstream handshake header of every connection the proxy relays
 COOKIE = "curiosom_view"  # the browser's proof of a token, set by GET /view/?token=...
 # viser's client sends whole scenes (meshes) in one message; its own server allows 50 MB.
 MAX_MESSAGE = 50 * 1024 * 1024
@@ -48,6 +51,7 @@ class ViewBridge:
         self._loop: asyncio.AbstractEventLoop | None = None
         # Both live only in this process's memory: a restart invalidates every session.
         self._control_secret = secrets.token_urlsafe(32)
+        self._relay_secret = secrets.token_urlsafe(32)
         self.cookie_value = secrets.token_urlsafe(32)
         self._http: httpx.AsyncClient | None = None
 
@@ -71,7 +75,8 @@ class ViewBridge:
                     "on_resume": lambda: self._command("resume"),
                     "on_stop": lambda: self._command("stop"),
                     "on_goto": lambda body: self._command("goto", body),
-                    "control_header": (CONTROL_HEADER, self._control_secret)}
+                    "control_header": (CONTROL_HEADER, self._control_secret),
+                    "connect_header": (RELAY_HEADER, self._relay_secret)}
         # a full-sphere (3-axis) state space can also aim at standing on the head
         if getattr(self.runtime.agent.space, "full_sphere", False):
             controls["postures"] = posture_names(3)
@@ -125,7 +130,8 @@ class ViewBridge:
         import websockets  # viser's own dependency  # noqa: PLC0415
 
         assert self.view is not None
-        headers = {CONTROL_HEADER: self._control_secret} if authenticated else {}
+        headers = {RELAY_HEADER: self._relay_secret,
+                   **({CONTROL_HEADER: self._control_secret} if authenticated else {})}
         offered = list(browser.scope.get("subprotocols") or [])
         try:
             upstream = await websockets.connect(

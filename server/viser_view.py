@@ -490,6 +490,11 @@ class ViserView:
         control_header: ``(name, value)``: a button press or tile click calls back only when
             the browser's websocket handshake carried this header with this value (the daemon's
             authenticating proxy adds it). None: every client may press (standalone use).
+        connect_header: ``(name, value)``: a connection whose handshake lacks it is closed
+            (1008) before viser sends it anything: the daemon's proxy adds it to every
+            connection it relays, so only clients that passed its Host and Origin checks can
+            even watch (a page on another site, or one reached by DNS rebinding, cannot read
+            the robot's pose from viser's port). None: anyone may connect.
         collapsed: start with viser's control panel minimised to its title bar, so the robot
             and the tiles are not hidden under it (the dashboard's small frame, phones); its
             expand control opens it. viser replays the state to every client that connects.
@@ -506,9 +511,11 @@ class ViserView:
                  rate_hz: float = 20.0, postures: tuple[str, ...] | list[str] = POSTURE_NAMES,
                  qpos_source: Callable[[], np.ndarray] | None = None,
                  control_header: tuple[str, str] | None = None,
+                 connect_header: tuple[str, str] | None = None,
                  collapsed: bool = True) -> None:
         self._robot = _Robot(_load_model(model))
         self._control_header = control_header
+        self._connect_header = connect_header
         self.refused = 0  # presses refused because the client was not authenticated
         # Called on the update thread for the exact simulated pose when a `live` message is fed.
         self._qpos_source = qpos_source
@@ -958,6 +965,29 @@ class ViserView:
             await dispatch(client_id, message)
 
         ws._handle_incoming_message = guarded
+        if self._connect_header is not None:
+            ws.on_client_connect(self._close_unrelayed)  # awaited before viser sends the client anything
+
+    def _handshake_has(self, client_id: int | None, header: tuple[str, str]) -> bool:
+        """Whether the live connection ``client_id`` carried ``header`` at its handshake."""
+        name, value = header
+        live = getattr(getattr(self.server, "_websock_server", None), "_live_connections", None)
+        conn = live.get(client_id) if isinstance(live, dict) and client_id is not None else None
+        headers = getattr(getattr(conn, "request", None), "headers", None)
+        given = headers.get(name) if headers is not None else None
+        return isinstance(given, str) and secrets.compare_digest(given.encode(), value.encode())
+
+    async def _close_unrelayed(self, client: Any) -> None:
+        client_id = getattr(client, "client_id", None)
+        assert self._connect_header is not None
+        if self._handshake_has(client_id, self._connect_header):
+            return
+        self.refused += 1
+        log.warning("3D view: a connection to viser's port that did not come through the daemon closed")
+        live = self.server._websock_server._live_connections
+        conn = live.get(client_id)
+        if conn is not None:
+            await conn.close(1008, "connect through the daemon's /view")
 
     def client_authorized(self, client_id: int | None) -> bool:
         """Whether the viser client ``client_id`` may press buttons (see ``control_header``).
@@ -967,12 +997,7 @@ class ViserView:
         """
         if self._control_header is None:
             return True
-        name, value = self._control_header
-        live = getattr(getattr(self.server, "_websock_server", None), "_live_connections", None)
-        conn = live.get(client_id) if isinstance(live, dict) and client_id is not None else None
-        headers = getattr(getattr(conn, "request", None), "headers", None)
-        given = headers.get(name) if headers is not None else None
-        return isinstance(given, str) and secrets.compare_digest(given.encode(), value.encode())
+        return self._handshake_has(client_id, self._control_header)
 
     def _press(self, event: Any, name: str, *args: Any) -> None:
         """A GUI event: run the callback only for an authorized client."""

@@ -121,13 +121,23 @@ def test_without_the_token_the_view_can_watch_but_not_resume(real) -> None:
     _still_stopped(real, before)
 
 
-def test_viser_own_port_cannot_resume_either(real) -> None:
+def test_viser_own_port_closes_a_connection_that_did_not_come_through_the_daemon(real) -> None:
+    """A page of another site (or one reached by DNS rebinding) that talks to viser's port gets
+    nothing: not the scene, the robot's pose or the maps, and no press."""
+    from websockets.exceptions import ConnectionClosed
+
     _stop(real)
     before = real.view.view.refused
     direct = real.runtime.viser_url.replace("http://", "ws://")
+    got: list[Any] = []
     with connect(direct, subprotocols=[SUBPROTOCOL], origin="http://evil.example", open_timeout=10) as ws:
-        _press(ws, "Resume")
-    _still_stopped(real, before)
+        with pytest.raises(ConnectionClosed) as closed:
+            for _ in range(100):
+                got.append(ws.recv(timeout=10))
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008, closed.value
+    assert got == [], f"viser sent {len(got)} message(s) before closing"
+    assert real.view.view.refused > before
+    assert real.runtime.mode == "stopped" and real.runtime.store.estop_engaged
 
 
 def test_with_origin_and_token_the_press_resumes(real) -> None:
@@ -173,18 +183,18 @@ def _controls(ws: ClientConnection) -> dict[str, str]:
     return found
 
 
-def test_a_foreign_page_cannot_tamper_with_the_view_controls_or_share_the_view(real) -> None:
+def test_a_client_without_the_token_cannot_tamper_with_the_view_controls_or_share_the_view(real) -> None:
     """viser applies a client's GUI update to the shared state for any field: without the guard a
-    page on another site picked where the operator's next go-to went (the dropdown's value) and
-    disabled Pause (its callbacks overwritten). Such messages are dropped before viser sees them,
+    page (then on viser's own port, now closed to it) picked where the operator's next go-to went
+    (the dropdown's value) and disabled Pause (its callbacks overwritten). From a client that
+    came through the proxy without the token such messages are dropped before viser sees them,
     and no client may open a share tunnel."""
     view = real.view.view
     shares: list[int] = []
     view.server.request_share_url = lambda *a, **k: shares.append(1)  # viser's share handler calls this
     posture = view._dd_posture.value
     before = view.refused
-    direct = real.runtime.viser_url.replace("http://", "ws://")
-    with connect(direct, subprotocols=[SUBPROTOCOL], origin="http://evil.example", open_timeout=10) as ws:
+    with _view_ws(real, origin=real.url) as ws:  # through the proxy, no token: watch-only
         ids = _controls(ws)
         other = next(p for p in ("sitting", "belly", "left") if p != posture)
         ws.send(msgpack.encode({"type": "GuiUpdateMessage", "uuid": ids["Posture"], "updates": {"value": other}}))
