@@ -516,7 +516,7 @@ class ViserView:
         self._robot = _Robot(_load_model(model))
         self._control_header = control_header
         self._connect_header = connect_header
-        self.refused = 0  # presses refused because the client was not authenticated
+        self.refused = 0  # presses, messages and connections refused (not authenticated, not relayed)
         # Called on the update thread for the exact simulated pose when a `live` message is fed.
         self._qpos_source = qpos_source
         self._inbox: deque[str | dict[str, Any]] = deque(maxlen=256)  # raw protocol messages
@@ -949,6 +949,7 @@ class ViserView:
         dispatch = getattr(ws, "_handle_incoming_message", None)
         handlers = getattr(ws, "_incoming_handlers", None)
         if dispatch is None or not isinstance(handlers, dict):
+            self.server.stop()  # not left serving unguarded behind the error
             raise RuntimeError(f"viser {viser.__version__}: cannot guard its incoming messages; "
                                "the 3D view is not started")
 

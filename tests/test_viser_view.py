@@ -314,3 +314,26 @@ def test_replay_needs_an_authorized_client():
         assert v.replayed is None and v.refused == 1
     finally:
         v.close()
+
+
+def test_a_viser_without_the_internals_the_guard_needs_is_not_started(monkeypatch) -> None:
+    """Fails closed: if viser's dispatch cannot be wrapped, no view (and no open port) at all."""
+    import socket
+
+    import viser
+
+    from hardware.sim import CRAWLER_XML
+    from server.viser_view import ViserView
+
+    orig = viser.ViserServer.__init__
+
+    def without_dispatch(self, *a, **kw):
+        orig(self, *a, **kw)
+        self._websock_server._handle_incoming_message = None  # as if a new viser renamed it
+
+    monkeypatch.setattr(viser.ViserServer, "__init__", without_dispatch)
+    port = free_port()
+    with pytest.raises(RuntimeError, match="cannot guard"):
+        ViserView("127.0.0.1", port, CRAWLER_XML, control_header=("x", "y"))
+    with socket.socket() as s:  # the port was given back
+        assert s.connect_ex(("127.0.0.1", port)) != 0
