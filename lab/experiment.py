@@ -834,20 +834,43 @@ def reuse_cell(out: Path, cell: Cell, task: dict[str, Any], src: Path) -> dict[s
     return store_cell(out, {"result": res, "files": files})
 
 
+def settings_needed(exp: Experiment, names: str) -> set[str]:
+    """``--settings A,B``: those settings and, transitively, the ones they evaluate or continue;
+    CliError naming any that the experiment does not have."""
+    asked = [n.strip() for n in names.split(",") if n.strip()]
+    known = {s.name for s in exp.settings}
+    unknown = [n for n in asked if n not in known]
+    if not asked or unknown:
+        raise CliError(f"--settings {names!r}: {'no setting named' if asked else 'names no setting'}"
+                       f"{' ' + ', '.join(unknown) if unknown else ''}; {exp.name} has {', '.join(sorted(known))}")
+    need: set[str] = set()
+    stack = list(asked)
+    while stack:
+        name = stack.pop()
+        if name in need:
+            continue
+        need.add(name)
+        src = exp.setting(name)
+        stack += [d for d in (src.evaluate_from, src.continue_from) if d]
+    return need
+
+
 def run_experiment(exp: Experiment, out: Path, jobs: int = 1, backend: str = "local", ray_address: str | None = None,
                    resume: bool = False, progress: bool = True, command: list[str] | None = None,
-                   stream: Any = None, reuse: list[Path] | None = None) -> dict[str, Any]:
+                   stream: Any = None, reuse: list[Path] | None = None,
+                   only: set[str] | None = None) -> dict[str, Any]:
+    """Every cell of ``exp`` (or of the settings in ``only``: see ``settings_needed``) into ``out``."""
     from tqdm import tqdm
 
     stream = stream or sys.stdout
     stored = prepare_out(out, exp, resume)
     # Seed-major: a partly finished experiment has every setting for its first seeds.
-    cells = [Cell(s, seed) for seed in exp.seeds for s in exp.settings]
+    cells = [Cell(s, seed) for seed in exp.seeds for s in exp.settings if only is None or s.name in only]
     todo = [c for c in cells if cell_status(out, c.setting.name, c.seed) != "ok"]
     out.mkdir(parents=True, exist_ok=True)
     run_info = {"command": command, "commit": git_commit(), "body_commit": git_commit("hardware/sim"),
                 "machine": machine(), "backend": backend, "jobs": jobs, "started": time.time(),
-                "cells_to_run": len(todo)}
+                "cells_to_run": len(todo), **({"settings": sorted(only)} if only is not None else {})}
     stored.setdefault("runs", []).append(run_info)
     (out / SPEC_NAME).write_text(json.dumps(stored, indent=1))
     reusable = find_reusable(reuse or [])
@@ -1000,6 +1023,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.seeds is not None:
         exp.seeds = parse_seeds(args.seeds)
     scaled(exp, args.iterations, args.trials)
+    only = settings_needed(exp, args.settings) if args.settings is not None else None
     check_bodies(exp)
     if args.backend == "ray":
         try:
@@ -1012,7 +1036,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         if not (d / SPEC_NAME).is_file():
             raise CliError(f"--reuse {d}: holds no experiment ({SPEC_NAME} missing)")
     res = run_experiment(exp, args.out, jobs=args.jobs, backend=args.backend, ray_address=args.ray_address,
-                         resume=args.resume, progress=args.progress, command=command, reuse=args.reuse)
+                         resume=args.resume, progress=args.progress, command=command, reuse=args.reuse,
+                         only=only)
     from lab.report import write_report
 
     files = write_report([args.out])
@@ -1064,6 +1089,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--list", action="store_true", help="list the built-in experiments")
     p.add_argument("--out", type=Path, metavar="DIR")
     p.add_argument("--seeds", default=None, help='e.g. "0-9" (default the experiment\'s)')
+    p.add_argument("--settings", default=None, metavar="A,B",
+                   help="run only these settings and those they evaluate or continue (default all); "
+                        "the others can be run later into the same --out with --resume")
     p.add_argument("--iterations", type=int, default=None, metavar="N",
                    help="run every setting for N iterations, evaluation points scaled to match")
     p.add_argument("--trials", type=int, default=None, metavar="K", help="go-to trials per test at the last point")

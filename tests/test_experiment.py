@@ -116,6 +116,8 @@ def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
     (["experiment", "{dec_seeds}", "--out", "{out}"], "decision #1: seeds: bad seed range '9-2'"),
     (["experiment", "{dec_states}", "--out", "{out}"], "measure states-1000 needs two settings that train from scratch"),
     (["experiment", "exp2"], "--out DIR is required"),
+    (["experiment", "exp2", "--settings", "AC+GB,nope", "--out", "{out}"], "--settings 'AC+GB,nope': no setting named nope"),
+    (["experiment", "exp2", "--settings", ",", "--out", "{out}"], "names no setting"),
     (["report", "{out}"], "holds no experiment"),
 ])
 def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv, needle):
@@ -661,3 +663,23 @@ def test_posture_time_counts_shares_the_two_most_visited_and_the_commonest_pair(
     assert got["top_pair"] == ["belly", "left"] and got["top_pair_share"] == 4 / 8
     m.write_text(json.dumps({"iteration": 1, "state": 3}) + "\n")  # a real robot's log: no ground truth
     assert posture_time(m) is None
+
+
+def test_settings_runs_only_those_and_what_they_need_then_resume_adds_the_rest(tmp_path):
+    """--settings pt runs pt and ref (pt continues ref's brains); a later --resume without it
+    runs nothing twice and adds the rest, and the cells are those of a whole run."""
+    spec = _toml(tmp_path, TINY + '\n[[setting]]\nname = "ra"\ngrid = "5x5"\nchooser = "ra"\niterations = 8\neval_at = [8]\n')
+    exp = load_spec(str(spec))
+    assert ex.settings_needed(exp, "pt") == {"pt", "ref"} and ex.settings_needed(exp, "ra") == {"ra"}
+    out = tmp_path / "out"
+    res = run_experiment(exp, out, progress=False, only={"pt", "ref"})
+    assert res["failed"] == [] and res["cells"] == 4
+    assert sorted(p.parent.parent.name for p in out.glob("cells/*/seed-*/cell.json")) == ["pt", "pt", "ref", "ref"]
+    assert cli_main(["report", str(out)]) == 0  # a report with a setting that has no cells yet
+    assert "ra" in (out / "report.md").read_text()
+    assert json.loads((out / "experiment.json").read_text())["runs"][0]["settings"] == ["pt", "ref"]
+    res = run_experiment(load_spec(str(spec)), out, progress=False, resume=True)
+    assert res["cells"] == 2  # only ra's two seeds
+    whole = tmp_path / "whole"
+    run_experiment(load_spec(str(spec)), whole, progress=False)
+    assert _numbers(out) == _numbers(whole)
