@@ -106,8 +106,8 @@ def posture_time(metrics: Path) -> dict[str, Any] | None:
             return None
         counts[posture] = counts.get(posture, 0) + 1
         if last is not None and posture != last:
-            key = tuple(sorted((last, posture)))
-            pairs[key] = pairs.get(key, 0) + 1  # type: ignore[index]
+            key = (min(last, posture), max(last, posture))  # either way
+            pairs[key] = pairs.get(key, 0) + 1
         last = posture
     n = sum(counts.values())
     if not n:
