@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from hardware.sim.truth import POSTURES  # the ground truth's names (lab.evaluate loads the simulator anyway)
 from lab.evaluate import ROWS, SYMBOL, table_cells
 from lab.stats import (bootstrap_band, bootstrap_ci, cliffs_delta, detectable, effect_words, fisher_exact, mann_whitney,
                        wilcoxon)
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
-POSTURE_NAMES = ("back", "belly", "left", "right", "sitting", "standing", "other")  # hardware.sim.truth
 STATE_POINTS = (100, 500, 1000, 2000)
 CURVE_POINTS = 250  # iterations per setting kept in results.json "curves" (the dashboard's --compare)
 THRESHOLD = 0.5
@@ -126,7 +126,7 @@ def posture_section(settings: list[SettingData], results: dict[str, Any]) -> lis
         got = [c["postures"] for c in sd.cells if c.get("postures")]
         if not got:
             continue
-        share = {k: float(np.mean([g["share"].get(k, 0.0) for g in got])) for k in POSTURE_NAMES}
+        share = {k: float(np.mean([g["share"].get(k, 0.0) for g in got])) for k in POSTURES}
         pair = [g["top_pair_share"] for g in got if g["top_pair_share"] is not None]
         res = {"seeds": len(got), "share": share, "top2": float(np.mean([g["top2"] for g in got])),
                "top_pair_share": float(np.mean(pair)) if pair else None,
@@ -135,7 +135,7 @@ def posture_section(settings: list[SettingData], results: dict[str, Any]) -> lis
         found.append((sd.name, res))
     if not found:
         return []
-    cols = [k for k in POSTURE_NAMES if k != "standing" or any(r["share"]["standing"] > 0 for _, r in found)]
+    cols = [k for k in POSTURES if k != "standing" or any(r["share"]["standing"] > 0 for _, r in found)]
     pct = (lambda v: "–" if v is None else f"{100 * v:.0f} %")
     rows = [[name, str(r["seeds"]), *(pct(r["share"][k]) for k in cols), pct(r["top2"]), pct(r["top_pair_share"])]
             for name, r in found]

@@ -969,12 +969,15 @@ class ViserView:
         if self._connect_header is not None:
             ws.on_client_connect(self._close_unrelayed)  # awaited before viser sends the client anything
 
+    def _connection(self, client_id: int | None) -> Any:
+        """viser's live websocket connection of ``client_id``, or None."""
+        live = getattr(getattr(self.server, "_websock_server", None), "_live_connections", None)
+        return live.get(client_id) if isinstance(live, dict) and client_id is not None else None
+
     def _handshake_has(self, client_id: int | None, header: tuple[str, str]) -> bool:
         """Whether the live connection ``client_id`` carried ``header`` at its handshake."""
         name, value = header
-        live = getattr(getattr(self.server, "_websock_server", None), "_live_connections", None)
-        conn = live.get(client_id) if isinstance(live, dict) and client_id is not None else None
-        headers = getattr(getattr(conn, "request", None), "headers", None)
+        headers = getattr(getattr(self._connection(client_id), "request", None), "headers", None)
         given = headers.get(name) if headers is not None else None
         return isinstance(given, str) and secrets.compare_digest(given.encode(), value.encode())
 
@@ -985,8 +988,7 @@ class ViserView:
             return
         self.refused += 1
         log.warning("3D view: a connection to viser's port that did not come through the daemon closed")
-        live = self.server._websock_server._live_connections
-        conn = live.get(client_id)
+        conn = self._connection(client_id)
         if conn is not None:
             await conn.close(1008, "connect through the daemon's /view")
 
