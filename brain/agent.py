@@ -54,6 +54,10 @@ class AgentConfig:
     ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
     fail_value: str = "none"  # L6: "none" (C3) or "stay" (a failure keeps gamma V(s_i))
     train_x: str = "present"  # L8: the datapoint's x is the posture read after the rest (thesis) or the "goal" sent
+    # L9 (section 6.2.7): of every freeze_every learning steps, the last freeze_for leave the
+    # hyperSOM (masses and direct coordinates, edges too) as it is; the planner still learns.
+    freeze_every: int = 0
+    freeze_for: int = 0
 
     def __post_init__(self) -> None:
         GridSpec.parse(self.grid)
@@ -76,6 +80,8 @@ class AgentConfig:
             ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
             ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
+            ("freeze_every", _count(self.freeze_every), "an integer >= 0"),
+            ("freeze_for", _count(self.freeze_for), "an integer >= 0"),
             ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
              "False with transition_model 'full' (the full model plans where failures lead)"),
         ]
@@ -87,6 +93,9 @@ class AgentConfig:
         if self.fail_value == "stay" and self.transition_model == "full":
             raise ValueError("fail_value='stay' needs transition_model='success' "
                              "(the full model already values where failures lead)")
+        if (self.freeze_every or self.freeze_for) and not 0 < self.freeze_for < self.freeze_every:
+            raise ValueError(f"freeze_for must be in 1..freeze_every - 1 (and both 0 for no freeze), got "
+                             f"freeze_every={self.freeze_every}, freeze_for={self.freeze_for}")
 
     @property
     def learner(self) -> str:
@@ -106,6 +115,10 @@ class AgentConfig:
         if unknown:
             raise ValueError(f"unknown agent config field(s): {', '.join(unknown)}")
         return cls(**d)
+
+
+def _count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
 
 class EdgePostures:
@@ -218,6 +231,7 @@ class Agent:
         success: bool | None = None
         rewards = {"reward_s": 0.0, "reward_sa": 0.0, "reward": 0.0}
         kind = self.pending_kind
+        train = not self.freeze_phase()  # L9: False while the hyperSOM is frozen for the planner
         if self.pending is not None:
             prev, goal, attempt_mode = self.pending
             success = s_c == goal
@@ -231,19 +245,22 @@ class Agent:
             # L1's second step is a move, but no attempt: train the map on where it left the
             # body, with no goal to decay and nothing for the planner to learn.
             if attempt_mode == "learn":
-                self.som.update(x, m_prime, s_c, None)
+                if train:
+                    self.som.update(x, m_prime, s_c, None)
                 self.visits[s_c] += 1
             prev = goal = success = None
         elif attempt_mode == "learn":
             # 2. + 5. train the hyperSOM; a failed attempt decays the goal (Algorithm 2).
             rho_before = self._rho(goal) if self.config.chooser == "mass" and goal is not None else 0.0
-            if self.config.sa_mass or self.config.decay_start:
+            if not train:
+                pass  # L9: masses, postures and edges stay as they are; the planner learns below
+            elif self.config.sa_mass or self.config.decay_start:
                 self.som.update(x, m_prime, s_c, goal, prev)
             else:
                 self.som.update(x, m_prime, s_c, goal)
             self.visits[s_c] += 1
             if prev is not None:
-                if self.edges is not None:
+                if self.edges is not None and train:
                     self.edges.record(prev, goal, s_c, x, m_prime)
                 change = self._rho(goal) - rho_before if self.config.chooser == "mass" else None
                 r = self.planner.observe(prev, goal, s_c, change)  # 4. train the RL on s_p -> s_g ended in s_c
@@ -289,6 +306,14 @@ class Agent:
                 return self.edges.target(e, self.rng, explore, widen)
             self.pending_kind = "node"
         return self.som.target(goal, self.rng, explore=explore, widen=widen)
+
+    def freeze_phase(self, iteration: int | None = None) -> bool:
+        """L9: whether the datapoint of step ``iteration`` (default: the next step's, the agent's
+        iteration, 0 before the first step) is in a frozen period: the last ``freeze_for`` of every
+        ``freeze_every`` steps."""
+        every = self.config.freeze_every
+        t = self.iteration if iteration is None else iteration
+        return bool(every) and t % every >= every - self.config.freeze_for
 
     def _rho(self, s: int) -> float:
         """The success probability 1 - rho of eq 3.9 for one node (the mass chooser's measure)."""
@@ -379,6 +404,8 @@ class Agent:
             "mean_p_fail": float(pf.mean()), "p_fail_hist": failure_histogram(pf),
             **{k: float(v) for k, v in self.last.items()},
             "learner": self.config.learner, "settle_moves": self.settles,
+            # L9 only: whether the last step left the hyperSOM frozen
+            **({"som_frozen": self.freeze_phase(self.iteration - 1)} if self.config.freeze_every else {}),
         }
 
     # -- serialisation ------------------------------------------------------------------------

@@ -28,6 +28,16 @@ def _threshold(text: str) -> float:
     return v
 
 
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return v
+
+
 def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> None:
     """The learner flags; ``chooser`` adds --chooser too (train has its own)."""
     g = p.add_argument_group("learner (docs/algorithm.md, \"Learner options\")")
@@ -50,6 +60,11 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--train-x", choices=list(TRAIN_XS), default=None,
                    help="L8: the hyperSOM learns the posture read after the rest ('present', the thesis) "
                         "or the one sent ('goal')")
+    g.add_argument("--freeze-every", type=_count, default=None, metavar="N",
+                   help="L9: a period of N learning steps whose last --freeze-for steps leave the hyperSOM "
+                        "frozen while the planner learns (default 0, off)")
+    g.add_argument("--freeze-for", type=_count, default=None, metavar="N",
+                   help="L9: frozen steps at the end of each --freeze-every period (1..N-1)")
     g.add_argument("--goto-widen", action="store_true", default=None,
                    help="G1: a failed go-to attempt doubles the search radius of its retry")
     g.add_argument("--goto-retry", action="store_true", default=None,

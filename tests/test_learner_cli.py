@@ -97,6 +97,11 @@ def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     assert learner_options(_parse("--train-x", "goal")) == {"train_x": "goal"}
     with pytest.raises(SystemExit):
         _parse("--train-x", "target")
+    assert learner_options(_parse("--freeze-every", "200", "--freeze-for", "50")) == {"freeze_every": 200,
+                                                                                     "freeze_for": 50}
+    for bad in ("-1", "2.5", "x"):
+        with pytest.raises(SystemExit):
+            _parse("--freeze-for", bad)
     assert learner_options(_parse("--edge-postures", "--edge-use", "goto")) == {"edge_postures": True,
                                                                                 "edge_use": "goto"}
 

@@ -386,3 +386,62 @@ def test_goto_retry_plans_a_failed_attempt_as_a_retry(retry, first):
 def test_goto_retry_is_refused_with_the_full_model():
     with pytest.raises(ValueError, match="goto_retry"):
         AgentConfig(goto_retry=True, transition_model="full")
+
+
+# -- L9: freeze the hyperSOM in periods (section 6.2.7) --------------------------------------
+def _snapshots(agent: Agent, steps: int) -> list[tuple[bool, bool, bool]]:
+    """Per step: whether it was in a frozen period, whether the map changed, whether the planner did."""
+    rng = np.random.default_rng(1234)
+    w = rng.normal(0.0, 0.7, (2, agent.config.dim_x))
+    x = np.zeros(agent.config.dim_x)
+    out = []
+    for _ in range(steps):
+        frozen = agent.freeze_phase()
+        som_x, som_m, tried = agent.som.x.copy(), agent.som.m.copy(), agent.planner.tried.copy()
+        res = agent.step(x, agent.space.global_from_sensors(world(x, w, rng)))
+        som_changed = not (np.array_equal(som_x, agent.som.x) and np.array_equal(som_m, agent.som.m))
+        out.append((frozen, som_changed, not np.array_equal(tried, agent.planner.tried)))
+        x = np.clip(res.x_target + rng.normal(0.0, 0.02, agent.config.dim_x), -1, 1)
+    return out
+
+
+def test_freeze_leaves_the_map_alone_in_its_periods_while_the_planner_learns():
+    cfg = AgentConfig(grid="5x5", chooser="ac", freeze_every=20, freeze_for=5)
+    snaps = _snapshots(Agent(cfg), 120)
+    assert [f for f, _, _ in snaps] == [i % 20 >= 15 for i in range(120)]
+    frozen = [s for s in snaps if s[0]]
+    assert not any(changed for _, changed, _ in frozen)  # no build, decay or posture change
+    assert sum(learnt for _, _, learnt in frozen) >= 20  # attempts are still recorded
+    assert all(changed for f, changed, _ in snaps if not f)  # every other step trains the map
+
+
+def test_freeze_is_the_thesis_learner_until_its_first_period_and_checkpoints_continue_it():
+    thesis = run(Agent(AgentConfig(grid="5x5", chooser="ac")), steps=15, goto_at=-1)
+    frozen = run(Agent(AgentConfig(grid="5x5", chooser="ac", freeze_every=20, freeze_for=5)), steps=15, goto_at=-1)
+    for k in thesis:
+        assert np.array_equal(thesis[k], frozen[k]), k
+    cfg = AgentConfig(grid="5x5", chooser="ac", freeze_every=20, freeze_for=5)
+    a = Agent(cfg)
+    run(a, steps=37, goto_at=-1)  # stop inside a frozen period (35..39)
+    h, arr = a.to_state()
+    b = Agent.from_state(json.loads(json.dumps(h)), arr, expect=cfg)
+    assert b.freeze_phase() and h["config"]["learner"] == "custom"
+    ra, rb = run(a, steps=30, goto_at=-1), run(b, steps=30, goto_at=-1)
+    for k in ra:
+        assert np.array_equal(ra[k], rb[k]), k
+    later = run(a, steps=30, goto_at=-1)
+    assert not np.array_equal(later["ckpt.som.x"], ra["ckpt.som.x"])  # it goes on learning after a period
+
+
+def test_thesis_checkpoint_converts_to_freeze_and_bad_periods_are_refused():
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=30, goto_at=1000)
+    h, arr = thesis.to_state()
+    conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, freeze_every=10, freeze_for=3))
+    assert (conv.config.freeze_every, conv.config.freeze_for) == (10, 3) and conv.iteration == 30
+    assert np.array_equal(conv.som.x, thesis.som.x)
+    for kw in (dict(freeze_for=3), dict(freeze_every=10), dict(freeze_every=10, freeze_for=10)):
+        with pytest.raises(ValueError, match="freeze_for must be in 1..freeze_every - 1"):
+            AgentConfig(**kw)
+    with pytest.raises(ValueError, match="freeze_every must be an integer >= 0"):
+        AgentConfig(freeze_every=2.5, freeze_for=1)
