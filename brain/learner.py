@@ -39,6 +39,16 @@ def options_of(cfg: AgentConfig) -> dict[str, Any]:
     return {k: getattr(cfg, k) for k in THESIS}
 
 
+def differences(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The learning fields of an agent config (as ``AgentConfig.to_dict()`` gives it) that differ
+    from the thesis's learner with Experiment 1's parameters: what a ``custom`` learner changed."""
+    from brain.agent import AgentConfig
+
+    base = AgentConfig()
+    keys = [*THESIS, "chooser", "transition_model", "generalize", "gamma", "lam", "max_ts", "max_tsa", "xi"]
+    return {k: cfg[k] for k in keys if k in cfg and cfg[k] != getattr(base, k)}
+
+
 def learner_name(cfg: AgentConfig) -> str:
     opts = options_of(cfg)
     if opts == THESIS and cfg.chooser not in EXTENSION_CHOOSERS and cfg.transition_model == "success":

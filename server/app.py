@@ -22,6 +22,7 @@ from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ValidationError
 
+from brain.learner import differences
 from server.api_history import INT64
 from server.api_history import router as history_router
 from server.commands import Command, GotoBody, Strict, run_command
@@ -124,6 +125,7 @@ class ConfigOut(BaseModel):
     t_move: float
     t_rest: float
     learner: str
+    learner_differs: dict[str, Any]  # the learning fields that differ from the thesis's defaults
 
 
 # ------------------------------------------------------------------ commands
@@ -222,7 +224,8 @@ async def config(runtime: RuntimeDep, settings: SettingsDep) -> dict[str, Any]:
     return {"settings": settings.public(), "agent": runtime.agent_config,
             "robot": runtime.robot_identity(), "viser_url": VIEW_PATH if runtime.viser_url else None,
             "t_move": settings.t_move, "t_rest": settings.t_rest,
-            "learner": runtime.agent_config.get("learner", "thesis")}
+            "learner": runtime.agent_config.get("learner", "thesis"),
+            "learner_differs": differences(runtime.agent_config)}
 
 
 # ------------------------------------------------------------------ websocket

@@ -110,8 +110,14 @@ def test_api_config_says_which_learner_runs(tmp_path: Path):
     with daemon(tmp_path / "a", paused=True, agent=dict(PRESETS["extended"])) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "extended" and cfg["agent"]["learner"] == "extended"
+        assert cfg["learner_differs"] == {"chooser": "mass"}
     with daemon(tmp_path / "b", paused=True) as (client, _):
-        assert client.get("/api/config").json()["learner"] == "thesis"
+        cfg = client.get("/api/config").json()
+        assert cfg["learner"] == "thesis" and cfg["learner_differs"] == {}
+    with daemon(tmp_path / "c", paused=True, agent={"freeze_every": 200, "freeze_for": 50, "lam": 0.9}) as (client, _):
+        cfg = client.get("/api/config").json()
+        assert cfg["learner"] == "custom"
+        assert cfg["learner_differs"] == {"freeze_every": 200, "freeze_for": 50, "lam": 0.9}
 
 
 def test_daemon_learns_with_every_option_and_resumes_its_checkpoint(tmp_path: Path):

@@ -330,3 +330,16 @@ def test_the_head_posture_is_offered_only_on_a_three_axis_body(page, daemon):
     page.click("#btn-goto")
     assert wait_until(lambda: posts(daemon, "/api/goto") and posts(daemon, "/api/goto")[-1]["body"] == {"posture": "head"})
     assert page.errors == []
+
+
+def test_the_status_strip_says_what_a_custom_learner_changed(page):
+    d = serve(CART, period=0.1)
+    d.learner = {"learner": "custom", "learner_differs": {"freeze_every": 200, "freeze_for": 50}}
+    try:
+        open_live(page, d)
+        page.wait_for_selector("#st-learner-item:not([hidden])", timeout=5000)
+        assert page.locator("#st-learner").inner_text() == "custom: freeze_every 200, freeze_for 50"
+        assert "differs from the thesis's learner" in page.locator("#st-learner-item").get_attribute("title")
+        assert page.errors == []
+    finally:
+        d.server.stop()

@@ -40,6 +40,7 @@ def test_real_daemon_drives_maps_and_charts(page, real):
     first, last, points = page.evaluate(
         "() => { const d = document.querySelector('#chart-kl').dataset; return [+d.first, +d.last, +d.points]; }")
     assert first == 1 and points == last - first + 1
+    assert page.locator("#st-learner").inner_text() == "thesis"  # /api/config's learner, nothing changed
     # Hovering shows the daemon's own numbers for that state.
     x, y = page.evaluate("window.curiosom.project('mass', 0, 0.0, 0.0)")
     page.mouse.move(x, y)

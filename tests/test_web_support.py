@@ -246,6 +246,7 @@ class FakeDaemon:
         self.p_reach: dict[int, float] = {}  # per go-to target; 0.5 where not given
         self.goto_max_steps = 30
         self.robot_config: dict[str, Any] = {"name": "fake", "tilt_axes": 2}  # /api/config's robot
+        self.learner: dict[str, Any] = {}  # /api/config's learner and learner_differs, when a test sets them
         # If set, a go-to's step succeeds with this probability whatever p_reach says: a test
         # can show a p(reach) that needs no confirmation yet keep the go-to running.
         self.goto_step_success: float | None = None
@@ -502,7 +503,8 @@ class FakeDaemon:
 
         @app.get("/api/config")
         async def config() -> dict[str, Any]:
-            return {"viser_url": daemon.viser_url, "grid": daemon.geometry["kind"], "robot": daemon.robot_config}
+            return {"viser_url": daemon.viser_url, "grid": daemon.geometry["kind"], "robot": daemon.robot_config,
+                    **daemon.learner}
 
         @app.websocket("/ws")
         async def ws(websocket: WebSocket) -> None:

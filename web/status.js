@@ -221,7 +221,14 @@ export function renderStrip() {
 export function renderLearner() {
   const l = S.config && S.config.learner;
   $("#st-learner-item").hidden = !l;
-  if (l) $("#st-learner").textContent = typeof l === "string" ? l : (l.name || l.kind || JSON.stringify(l));
+  if (!l) return;
+  const name = typeof l === "string" ? l : (l.name || l.kind || JSON.stringify(l));
+  // What this learner changes from the thesis's (options and parameters), so that a custom run
+  // says which one it is.
+  const d = (S.config && S.config.learner_differs) || {};
+  const parts = Object.entries(d).map(([k, v]) => `${k} ${typeof v === "object" ? JSON.stringify(v) : v}`);
+  $("#st-learner").textContent = parts.length ? `${name}: ${parts.join(", ")}` : name;
+  $("#st-learner-item").title = parts.length ? `differs from the thesis's learner in ${parts.join(", ")}` : "the thesis's learner and parameters";
 }
 export async function pollStatus() {
   if (!S.connected) return;
