@@ -58,6 +58,9 @@ class AgentConfig:
     # hyperSOM (masses and direct coordinates, edges too) as it is; the planner still learns.
     freeze_every: int = 0
     freeze_for: int = 0
+    # L10 (section 6.2.7, "what level of stochasticity should mass lead to"): GetTarget's radius
+    # is radius_scale / (1 + m) (eq 2.14), capped at 1, in learning and go-to alike.
+    radius_scale: float = 1.0
 
     def __post_init__(self) -> None:
         GridSpec.parse(self.grid)
@@ -82,6 +85,7 @@ class AgentConfig:
             ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
             ("freeze_every", _count(self.freeze_every), "an integer >= 0"),
             ("freeze_for", _count(self.freeze_for), "an integer >= 0"),
+            ("radius_scale", math.isfinite(self.radius_scale) and self.radius_scale > 0, "finite and > 0"),
             ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
              "False with transition_model 'full' (the full model plans where failures lead)"),
         ]
@@ -295,10 +299,10 @@ class Agent:
 
     def _target(self, s: int, goal: int, explore: bool = True, goto: bool = False) -> np.ndarray:
         """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1;
-        with edge_use "goto", in go-to only). G1 widens a go-to retry's radius."""
-        widen = 1.0
+        with edge_use "goto", in go-to only). G1 widens a go-to retry's radius, L10 every radius."""
+        widen = self.config.radius_scale  # L10; 1.0 is eq 2.14 itself
         if goto and self.config.goto_widen and self.goto_state is not None:
-            widen = 2.0 ** self.goto_state.get("_fails", {}).get(f"{s}>{goal}", 0)
+            widen = widen * 2.0 ** self.goto_state.get("_fails", {}).get(f"{s}>{goal}", 0)
         if self.edges is not None:
             e = self.space.edge(s, goal) if goto or self.config.edge_use == "both" else None
             if e is not None and self.edges.earned(e):

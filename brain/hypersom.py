@@ -17,8 +17,8 @@ NORMS = ("euclidean", "max", "l1")
 
 
 def search_radius(m: float, widen: float = 1.0) -> float:
-    """Eq 2.14, r = 1 / (1 + m). G1 (a widened go-to retry) multiplies it, capped at 1, the
-    radius of a node without mass."""
+    """Eq 2.14, r = 1 / (1 + m). G1 (a widened go-to retry) and L10 (radius_scale) multiply it,
+    capped at 1, the radius of a node without mass."""
     r = 1.0 / (1.0 + m)
     return r if widen == 1.0 else min(1.0, widen * r)
 

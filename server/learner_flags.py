@@ -38,6 +38,13 @@ def _count(text: str) -> int:
     return v
 
 
+def _positive(text: str) -> float:
+    v = _threshold(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
 def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> None:
     """The learner flags; ``chooser`` adds --chooser too (train has its own)."""
     g = p.add_argument_group("learner (docs/algorithm.md, \"Learner options\")")
@@ -65,6 +72,8 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                         "frozen while the planner learns (default 0, off)")
     g.add_argument("--freeze-for", type=_count, default=None, metavar="N",
                    help="L9: frozen steps at the end of each --freeze-every period (1..N-1)")
+    g.add_argument("--radius-scale", type=_positive, default=None, metavar="C",
+                   help="L10: GetTarget's search radius C / (1 + m), capped at 1 (default 1.0, eq 2.14)")
     g.add_argument("--goto-widen", action="store_true", default=None,
                    help="G1: a failed go-to attempt doubles the search radius of its retry")
     g.add_argument("--goto-retry", action="store_true", default=None,

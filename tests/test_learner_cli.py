@@ -102,6 +102,10 @@ def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     for bad in ("-1", "2.5", "x"):
         with pytest.raises(SystemExit):
             _parse("--freeze-for", bad)
+    assert learner_options(_parse("--radius-scale", "0.5")) == {"radius_scale": 0.5}
+    for bad in ("0", "-2", "inf", "nan", "x"):
+        with pytest.raises(SystemExit):
+            _parse("--radius-scale", bad)
     assert learner_options(_parse("--edge-postures", "--edge-use", "goto")) == {"edge_postures": True,
                                                                                 "edge_use": "goto"}
 

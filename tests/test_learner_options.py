@@ -445,3 +445,37 @@ def test_thesis_checkpoint_converts_to_freeze_and_bad_periods_are_refused():
             AgentConfig(**kw)
     with pytest.raises(ValueError, match="freeze_every must be an integer >= 0"):
         AgentConfig(freeze_every=2.5, freeze_for=1)
+
+
+# -- L10: the search radius's scale (section 6.2.7) ------------------------------------------
+@pytest.mark.parametrize("scale, learn, goto", [(0.5, 0.125, [0.125, 0.25, 0.5]), (2.0, 0.5, [0.5, 1.0, 1.0]),
+                                                (1.0, 0.25, [0.25, 0.5, 1.0])])
+def test_radius_scale_multiplies_every_search_radius_capped_at_one(scale, learn, goto):
+    cfg = AgentConfig(dim_x=3, radius_scale=scale, goto_widen=True)
+    a = agent_at(cfg, 12)
+    a.som.x[:], a.som.m[:] = 0.0, 3.0  # eq 2.14: 1 / (1 + 3) = 0.25 everywhere
+    a.rng = _UnitRng()  # type: ignore[assignment]
+    a.pending = None
+    res = a.step(np.zeros(3), a.space.g[12])  # a learning step: the map trains on it first
+    m = a.som.m[res.next_goal]
+    assert res.x_target[0] == pytest.approx(min(1.0, scale / (1.0 + m))) and learn == pytest.approx(scale / 4, rel=0.1)
+    a.som.x[:], a.som.m[:] = 0.0, 3.0  # go-to does not train the map: these stay
+    a.start_goto(14, max_steps=10)
+    a.pending = None
+    seen = [float(a.step(np.zeros(3), a.space.g[12]).x_target[0]) for _ in range(3)]
+    assert seen == pytest.approx(goto)  # go-to too, and G1 doubles the scaled radius per failure
+
+
+def test_radius_scale_is_checked_and_reaches_the_edge_postures():
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="radius_scale must be finite and > 0"):
+            AgentConfig(radius_scale=bad)
+    cfg = AgentConfig(dim_x=3, edge_postures=True, edge_threshold=0.0, radius_scale=0.5)
+    a = agent_at(cfg, 12)
+    for e in a.space.actions(12):
+        a.edges.x[e], a.edges.m[e] = 0.0, 1.0  # an earned edge: 1 / (1 + 1) = 0.5
+    a.rng = _UnitRng()  # type: ignore[assignment]
+    a.pending = None
+    res = a.step(np.zeros(3), a.space.g[12])
+    e = a.space.edge(12, res.next_goal)
+    assert a.pending_kind == "edge" and res.x_target[0] == pytest.approx(0.5 / (1.0 + a.edges.m[e]))
