@@ -38,7 +38,8 @@ class ToyBody:
         return t, float(np.tanh(self.b @ x))
 
 
-# Every learner option of issue 12 at once (docs/algorithm.md, "Learner options").
+# Every learner option of issue 12 at once (docs/algorithm.md, "Learner options") but L9 and L10,
+# which cost nothing per step (README, "Benchmarks").
 ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
                                    fail_value="stay", chooser="conn", train_x="goal")
 
