@@ -64,6 +64,10 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         GridSpec.parse(self.grid)
+        for name in _NUMBERS:  # a string from a settings file gets its field's name, not a TypeError
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{name} must be a number, got {v!r}")
         checks = [
             ("ra", isinstance(self.ra, int) and self.ra >= 1, "an integer >= 1"),
             ("dim_x", isinstance(self.dim_x, int) and self.dim_x >= 1, "an integer >= 1"),
@@ -119,6 +123,9 @@ class AgentConfig:
         if unknown:
             raise ValueError(f"unknown agent config field(s): {', '.join(unknown)}")
         return cls(**d)
+
+
+_NUMBERS = ("lam", "xi", "gamma", "max_ts", "max_tsa", "goto_min_p", "vi_tol", "edge_threshold", "radius_scale")
 
 
 def _count(v: Any) -> bool:

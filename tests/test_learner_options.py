@@ -479,3 +479,9 @@ def test_radius_scale_is_checked_and_reaches_the_edge_postures():
     res = a.step(np.zeros(3), a.space.g[12])
     e = a.space.edge(12, res.next_goal)
     assert a.pending_kind == "edge" and res.x_target[0] == pytest.approx(0.5 / (1.0 + a.edges.m[e]))
+
+
+@pytest.mark.parametrize("name", ["lam", "gamma", "max_tsa", "radius_scale", "edge_threshold"])
+def test_a_number_field_given_text_is_named_in_one_line(name):
+    with pytest.raises(ValueError, match=f"^{name} must be a number, got 'x'$"):
+        AgentConfig(**{name: "x"})
