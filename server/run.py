@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import uvicorn
@@ -229,6 +230,8 @@ def prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume, 
 def _prepare(settings: Settings) -> tuple[Settings, Store, Robot, Agent, Resume, dict[str, Any]]:
     if settings.robot == "sim":  # refused before the data directory is created
         check_tilt_axes(settings.grid, settings.robot_options.get("tilt_axes", 2))
+    # A bad [agent] table too: dim_x is the robot's, and no other field's check depends on it.
+    agent_config(settings, SimpleNamespace(dim_x=1))  # type: ignore[arg-type]
     store = Store(settings.data_dir)
     store.check_writable()
     if settings.token is None:

@@ -61,6 +61,17 @@ def test_read_only_data_dir(read_only: Path, capsys) -> None:
     refused(read_only, capsys, str(read_only), "Read-only file system")
 
 
+def test_bad_agent_table_is_refused_before_the_data_directory_exists(tmp_path: Path, capsys) -> None:
+    cfg = tmp_path / "curiosom.toml"
+    cfg.write_text('[agent]\nradius_scale = "x"\n')
+    data = tmp_path / "data"
+    rc = main(["run", "--config", str(cfg), "--data-dir", str(data), "--port", "0", "--no-viser", "--fast",
+               "--iterations", "1", "--grid", "3x3"])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert rc == 2 and err == ["curiosom: error: [agent]: radius_scale must be a number, got 'x'"], (rc, err)
+    assert not data.exists()  # no token, no database: nothing of the refused start is left
+
+
 def test_brain_that_is_a_directory(tmp_path: Path, capsys) -> None:
     data = tmp_path / "data"
     (data / "brain.npz").mkdir(parents=True)
