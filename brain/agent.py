@@ -61,6 +61,12 @@ class AgentConfig:
     # L10 (section 6.2.7, "what level of stochasticity should mass lead to"): GetTarget's radius
     # is radius_scale / (1 + m) (eq 2.14), capped at 1, in learning and go-to alike.
     radius_scale: float = 1.0
+    # L11 (beyond the thesis; section 6.1.1: a go-to that learns "would when asked restructure its
+    # brain in order to be able to perform that task"): of every rehearse_every learning steps, the
+    # last rehearse_for aim as a go-to does, greedily on P_SA, at a visited state drawn at random,
+    # while the hyperSOM and the planner learn from every attempt as usual.
+    rehearse_every: int = 0
+    rehearse_for: int = 0
 
     def __post_init__(self) -> None:
         GridSpec.parse(self.grid)
@@ -89,6 +95,8 @@ class AgentConfig:
             ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
             ("freeze_every", _count(self.freeze_every), "an integer >= 0"),
             ("freeze_for", _count(self.freeze_for), "an integer >= 0"),
+            ("rehearse_every", _count(self.rehearse_every), "an integer >= 0"),
+            ("rehearse_for", _count(self.rehearse_for), "an integer >= 0"),
             ("radius_scale", math.isfinite(self.radius_scale) and self.radius_scale > 0, "finite and > 0"),
             ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
              "False with transition_model 'full' (the full model plans where failures lead)"),
@@ -104,6 +112,9 @@ class AgentConfig:
         if (self.freeze_every or self.freeze_for) and not 0 < self.freeze_for < self.freeze_every:
             raise ValueError(f"freeze_for must be in 1..freeze_every - 1 (and both 0 for no freeze), got "
                              f"freeze_every={self.freeze_every}, freeze_for={self.freeze_for}")
+        if (self.rehearse_every or self.rehearse_for) and not 0 < self.rehearse_for < self.rehearse_every:
+            raise ValueError(f"rehearse_for must be in 1..rehearse_every - 1 (and both 0 for no rehearsal), got "
+                             f"rehearse_every={self.rehearse_every}, rehearse_for={self.rehearse_for}")
 
     @property
     def learner(self) -> str:
@@ -231,6 +242,7 @@ class Agent:
         self._goto_q: np.ndarray | None = None
         self.last: dict[str, float] = {"reward_s": 0.0, "reward_sa": 0.0, "reward": 0.0}
         self.last_state: int | None = None
+        self.rehearsal: dict[str, int] | None = None  # L11: {"target", "steps"} of the rehearsal under way
 
     # -- the loop of section 3.2.6 ------------------------------------------------------------
     def step(self, x: np.ndarray, g: np.ndarray) -> StepResult:
@@ -295,7 +307,8 @@ class Agent:
             next_goal = self.planner.choose(s_c, self.rng, q=self._goto_q)  # greedy on P_SA
             x_t = self._target(s_c, next_goal, explore=self.config.goto_explore, goto=True)
         else:
-            next_goal = self.planner.choose(s_c, self.rng)  # 6. ask the RL for the next goal
+            q = self._rehearsal_q(s_c) if self.config.rehearse_every else None  # L11; None: the chooser's Q
+            next_goal = self.planner.choose(s_c, self.rng, q=q)  # 6. ask the RL for the next goal
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
         if self.config.train_x == "goal":
@@ -325,6 +338,31 @@ class Agent:
         every = self.config.freeze_every
         t = self.iteration if iteration is None else iteration
         return bool(every) and t % every >= every - self.config.freeze_for
+
+    def rehearse_phase(self, iteration: int | None = None) -> bool:
+        """L11: whether the attempt whose datapoint is step ``iteration`` (default: the attempt
+        chosen next) is a rehearsal: the last ``rehearse_for`` of every ``rehearse_every`` steps."""
+        every = self.config.rehearse_every
+        t = self.iteration if iteration is None else iteration
+        return bool(every) and t % every >= every - self.config.rehearse_for
+
+    def _rehearsal_q(self, s: int) -> np.ndarray | None:
+        """L11: the go-to Q (section 3.2.5, on today's P_SA) toward the rehearsal's target, or None
+        outside a rehearsal period. A target is drawn uniformly from the visited states other than
+        s, and redrawn once reached or after goto_max_steps attempts at it."""
+        if not self.rehearse_phase():
+            self.rehearsal = None
+            return None
+        r = self.rehearsal
+        if r is None or r["target"] == s or r["steps"] >= self.config.goto_max_steps:
+            cand = np.flatnonzero(self.visits > 0)
+            cand = cand[cand != s]
+            if len(cand) == 0:
+                self.rehearsal = None
+                return None
+            r = self.rehearsal = {"target": int(cand[self.rng.integers(len(cand))]), "steps": 0}
+        r["steps"] += 1
+        return self.planner.goto_values(r["target"], retry=self.config.goto_retry)[1]
 
     def _rho(self, s: int) -> float:
         """The success probability 1 - rho of eq 3.9 for one node (the mass chooser's measure)."""
@@ -417,6 +455,9 @@ class Agent:
             "learner": self.config.learner, "settle_moves": self.settles,
             # L9 only: whether the last step left the hyperSOM frozen
             **({"som_frozen": self.freeze_phase(self.iteration - 1)} if self.config.freeze_every else {}),
+            # L11 only: the state the attempt under way rehearses reaching (None: a curious attempt)
+            **({"rehearsal_target": self.rehearsal["target"] if self.rehearsal else None}
+               if self.config.rehearse_every else {}),
         }
 
     # -- serialisation ------------------------------------------------------------------------
@@ -440,6 +481,8 @@ class Agent:
             arrays["goto.q"] = self._goto_q.copy()
         if self.pending_x is not None:
             arrays["pending_x"] = self.pending_x.copy()
+        if self.config.rehearse_every:
+            header["rehearsal"] = dict(self.rehearsal) if self.rehearsal else None
         json.dumps(header)  # fail here, not at write time, if something is not JSON-able
         return header, arrays
 
@@ -490,4 +533,6 @@ class Agent:
         agent.last_state = header["last_state"]
         agent.rng.bit_generator.state = header["rng"]
         agent.som.frozen = bool(header["frozen"])
+        r = header.get("rehearsal") if cfg.rehearse_every else None  # another learner's has none
+        agent.rehearsal = {"target": int(r["target"]), "steps": int(r["steps"])} if r else None
         return agent

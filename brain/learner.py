@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 THESIS: dict[str, Any] = {
     "edge_postures": False, "edge_threshold": 1.0, "edge_use": "both", "sa_mass": False, "decay_start": False,
     "ts_init": "once", "fail_value": "none", "train_x": "present", "freeze_every": 0, "freeze_for": 0,
-    "radius_scale": 1.0,
+    "radius_scale": 1.0, "rehearse_every": 0, "rehearse_for": 0,
     "goto_widen": False, "goto_retry": False,
 }
 EXTENSION_CHOOSERS = ("mass", "conn")

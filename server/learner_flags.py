@@ -74,6 +74,11 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="L9: frozen steps at the end of each --freeze-every period (1..N-1)")
     g.add_argument("--radius-scale", type=_positive, default=None, metavar="C",
                    help="L10: GetTarget's search radius C / (1 + m), capped at 1 (default 1.0, eq 2.14)")
+    g.add_argument("--rehearse-every", type=_count, default=None, metavar="N",
+                   help="L11: a period of N learning steps whose last --rehearse-for attempts head for a "
+                        "visited state drawn at random, as a go-to does, with learning on (default 0, off)")
+    g.add_argument("--rehearse-for", type=_count, default=None, metavar="N",
+                   help="L11: rehearsal attempts at the end of each --rehearse-every period (1..N-1)")
     g.add_argument("--goto-widen", action="store_true", default=None,
                    help="G1: a failed go-to attempt doubles the search radius of its retry")
     g.add_argument("--goto-retry", action="store_true", default=None,

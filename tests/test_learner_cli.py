@@ -102,6 +102,11 @@ def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     for bad in ("-1", "2.5", "x"):
         with pytest.raises(SystemExit):
             _parse("--freeze-for", bad)
+    assert learner_options(_parse("--rehearse-every", "200", "--rehearse-for", "50")) == {"rehearse_every": 200,
+                                                                                         "rehearse_for": 50}
+    for bad in ("-1", "2.5", "x"):
+        with pytest.raises(SystemExit):
+            _parse("--rehearse-every", bad)
     assert learner_options(_parse("--radius-scale", "0.5")) == {"radius_scale": 0.5}
     for bad in ("0", "-2", "inf", "nan", "x"):
         with pytest.raises(SystemExit):

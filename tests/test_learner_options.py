@@ -15,6 +15,14 @@ ALL_ON = dict(edge_postures=True, edge_threshold=0.5, sa_mass=True, decay_start=
               ts_init="per_neighbour", fail_value="stay", chooser="conn", train_x="goal")
 
 
+def same_runs(a: Agent, b: Agent, steps: int, goto_at: int = 1000) -> dict[str, np.ndarray]:
+    """Run both agents on the same world; every output and checkpoint array must be equal."""
+    ra, rb = run(a, steps=steps, goto_at=goto_at), run(b, steps=steps, goto_at=goto_at)
+    for k in ra:
+        assert np.array_equal(ra[k], rb[k]), k
+    return ra
+
+
 def agent_at(cfg: AgentConfig, s: int) -> Agent:
     """An agent whose first observation is in state s (g = the node's own coordinate)."""
     a = Agent(cfg)
@@ -291,9 +299,7 @@ def test_posture_sent_is_forgotten_with_the_attempt_and_kept_in_checkpoints():
     h, arr = a.to_state()
     assert np.array_equal(arr["pending_x"], a.pending_x)
     b = Agent.from_state(json.loads(json.dumps(h)), arr)
-    ra, rb = run(a, steps=40, goto_at=1000), run(b, steps=40, goto_at=1000)
-    for k in ra:
-        assert np.array_equal(ra[k], rb[k]), k
+    same_runs(a, b, steps=40)
     a.discard_pending()  # the robot did not make that move: nothing of it is learnt
     assert a.pending_x is None
     x = np.full(4, 0.25)
@@ -326,9 +332,7 @@ def test_every_option_on_saves_and_continues_bit_identically():
     assert header["config"]["learner"] == "custom"
     assert {"edge.x", "edge.m", "som.m_sa", "som.m_free", "planner.w_sa"} <= set(arrays)
     b = Agent.from_state(json.loads(json.dumps(header)), arrays)
-    ra, rb = run(a, steps=60, goto_at=1000), run(b, steps=60, goto_at=1000)
-    for k in ra:
-        assert np.array_equal(ra[k], rb[k]), k
+    same_runs(a, b, steps=60)
 
 
 def test_thesis_checkpoint_converts_and_other_learners_are_refused():
@@ -416,19 +420,14 @@ def test_freeze_leaves_the_map_alone_in_its_periods_while_the_planner_learns():
 
 
 def test_freeze_is_the_thesis_learner_until_its_first_period_and_checkpoints_continue_it():
-    thesis = run(Agent(AgentConfig(grid="5x5", chooser="ac")), steps=15, goto_at=-1)
-    frozen = run(Agent(AgentConfig(grid="5x5", chooser="ac", freeze_every=20, freeze_for=5)), steps=15, goto_at=-1)
-    for k in thesis:
-        assert np.array_equal(thesis[k], frozen[k]), k
     cfg = AgentConfig(grid="5x5", chooser="ac", freeze_every=20, freeze_for=5)
+    same_runs(Agent(AgentConfig(grid="5x5", chooser="ac")), Agent(cfg), steps=15, goto_at=-1)
     a = Agent(cfg)
     run(a, steps=37, goto_at=-1)  # stop inside a frozen period (35..39)
     h, arr = a.to_state()
     b = Agent.from_state(json.loads(json.dumps(h)), arr, expect=cfg)
     assert b.freeze_phase() and h["config"]["learner"] == "custom"
-    ra, rb = run(a, steps=30, goto_at=-1), run(b, steps=30, goto_at=-1)
-    for k in ra:
-        assert np.array_equal(ra[k], rb[k]), k
+    ra = same_runs(a, b, steps=30, goto_at=-1)
     later = run(a, steps=30, goto_at=-1)
     assert not np.array_equal(later["ckpt.som.x"], ra["ckpt.som.x"])  # it goes on learning after a period
 
@@ -485,3 +484,77 @@ def test_radius_scale_is_checked_and_reaches_the_edge_postures():
 def test_a_number_field_given_text_is_named_in_one_line(name):
     with pytest.raises(ValueError, match=f"^{name} must be a number, got 'x'$"):
         AgentConfig(**{name: "x"})
+
+
+# -- L11: rehearsal, a go-to that learns, in periods ------------------------------------------
+def _rehearsal_log(agent: Agent, steps: int) -> list[tuple[bool, int | None, int, int, bool]]:
+    """Per step: (rehearsal period, its target, where the step observed, the goal chosen, map changed)."""
+    rng = np.random.default_rng(1234)
+    w = rng.normal(0.0, 0.7, (2, agent.config.dim_x))
+    x = np.zeros(agent.config.dim_x)
+    out = []
+    for _ in range(steps):
+        som_x, som_m = agent.som.x.copy(), agent.som.m.copy()
+        res = agent.step(x, agent.space.global_from_sensors(world(x, w, rng)))
+        target = agent.rehearsal["target"] if agent.rehearsal else None
+        changed = not (np.array_equal(som_x, agent.som.x) and np.array_equal(som_m, agent.som.m))
+        out.append((agent.rehearse_phase(), target, res.state, res.next_goal, changed))
+        x = np.clip(res.x_target + rng.normal(0.0, 0.02, agent.config.dim_x), -1, 1)
+    return out
+
+
+def test_rehearsal_heads_greedily_for_a_visited_target_and_learns_on_the_way():
+    cfg = AgentConfig(grid="5x5", chooser="ac", rehearse_every=40, rehearse_for=10)
+    a = Agent(cfg)
+    log = _rehearsal_log(a, 200)
+    assert [r for r, *_ in log] == [(i + 1) % 40 >= 30 for i in range(200)]  # the attempt chosen at step i
+    rehearsing = [row for row in log if row[0]]
+    assert all(t is not None for _, t, *_ in rehearsing) and all(t is None for r, t, *_ in log if not r)
+    assert all(changed for *_, changed in log)  # the map learns from every attempt, rehearsals too
+    targets = {t for _, t, *_ in rehearsing}
+    assert len(targets) >= 3  # redrawn once reached or given up on
+    # Each rehearsal goal is the greedy go-to choice toward its target on the P_SA of that moment.
+    b = Agent(cfg)
+    rng = np.random.default_rng(1234)
+    w = rng.normal(0.0, 0.7, (2, cfg.dim_x))
+    x = np.zeros(cfg.dim_x)
+    checked = 0
+    for _ in range(80):
+        res = b.step(x, b.space.global_from_sensors(world(x, w, rng)))
+        if b.rehearsal is not None:
+            q = b.planner.goto_values(b.rehearsal["target"])[1]
+            acts = b.space.actions(res.state)
+            acts = acts[b.planner.init[acts]]
+            assert q[b.space.edge(res.state, res.next_goal)] == pytest.approx(q[acts].max())
+            assert b.visits[b.rehearsal["target"]] > 0 and b.rehearsal["target"] != res.state
+            checked += 1
+        x = np.clip(res.x_target + rng.normal(0.0, 0.02, cfg.dim_x), -1, 1)
+    assert checked == 20
+
+
+def test_rehearsal_is_the_thesis_learner_until_its_first_period_and_checkpoints_continue_it():
+    cfg = AgentConfig(grid="5x5", chooser="ac", rehearse_every=40, rehearse_for=10)
+    # the attempts of datapoints 0..28 are curious ones: the thesis's, bit for bit
+    same_runs(Agent(AgentConfig(grid="5x5", chooser="ac")), Agent(cfg), steps=29, goto_at=-1)
+    a = Agent(cfg)
+    run(a, steps=34, goto_at=-1)  # stop inside a rehearsal, with a target under way
+    h, arr = a.to_state()
+    assert h["rehearsal"] is not None and h["rehearsal"] == a.rehearsal
+    b = Agent.from_state(json.loads(json.dumps(h)), arr, expect=cfg)
+    assert b.rehearsal == a.rehearsal and b.metrics()["rehearsal_target"] == a.rehearsal["target"]
+    same_runs(a, b, steps=30, goto_at=-1)
+
+
+def test_thesis_checkpoint_converts_to_rehearsal_and_bad_periods_are_refused():
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=30, goto_at=1000)
+    h, arr = thesis.to_state()
+    assert "rehearsal" not in h  # the thesis's checkpoint is unchanged
+    conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, rehearse_every=10, rehearse_for=3))
+    assert (conv.config.rehearse_every, conv.config.rehearse_for) == (10, 3) and conv.rehearsal is None
+    assert conv.config.learner == "custom"
+    for kw in (dict(rehearse_for=3), dict(rehearse_every=10), dict(rehearse_every=10, rehearse_for=10)):
+        with pytest.raises(ValueError, match="rehearse_for must be in 1..rehearse_every - 1"):
+            AgentConfig(**kw)
+    with pytest.raises(ValueError, match="rehearse_every must be an integer >= 0"):
+        AgentConfig(rehearse_every=True, rehearse_for=1)
