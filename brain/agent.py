@@ -391,14 +391,21 @@ class Agent:
         if not isinstance(steps, int) or steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         target = int(target)
-        v, q = self.planner.goto_values(target, retry=self.config.goto_retry)
+        q, reach = self.goto_plan(target, steps)
         self._goto_q = q
-        reach = self.planner.reach_probability(target, q, horizon=steps)
         visited = bool(self.visits[target] > 0)
         self.goto_state = {"target": target, "max_steps": steps, "steps": 0, "reached": False,
                            "done": False, "visited": visited, "_reach": reach.tolist(), "_fails": {}}
         self.som.frozen = True
         return self.goto_info()
+
+    def goto_plan(self, target: int, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The go-to policy's Q toward ``target`` (section 3.2.5, with G2's retries if on) and, per
+        state, the probability that following it greedily reaches the target within ``steps``
+        attempts (default ``goto_max_steps``) on the P_SA of now. Changes nothing."""
+        _, q = self.planner.goto_values(int(target), retry=self.config.goto_retry)
+        horizon = self.config.goto_max_steps if steps is None else steps
+        return q, self.planner.reach_probability(int(target), q, horizon=horizon)
 
     def stop_goto(self) -> None:
         """Cancel a go-to; learning resumes with the next step."""

@@ -34,3 +34,23 @@ def named_reading(name: str, axes: int = 2) -> tuple[float, ...]:
 def posture_names(axes: int = 2) -> list[str]:
     """The named postures a state space over ``axes`` tilt axes can aim at (3: also "head")."""
     return list(NAMED_UP if axes == 3 else NAMED_TILTS)
+
+
+# The go-to tests of thesis section 5.3.3 as routes between named postures, each leg one go-to:
+# lab/evaluate runs them on the body, the daemon's /api/skills says what the brain believes of them.
+PAIRS = ("right", "left", "belly")  # back <-> X, tested both ways
+ROLLS = {"cw": ("right", "belly", "left", "back"), "ccw": ("left", "belly", "right", "back")}
+
+
+def thesis_routes() -> dict[str, tuple[str, ...]]:
+    """Each test's name (as lab/evaluate names its directions) and the postures it passes, from
+    the first: "back->right": ("back", "right"), ..., "roll cw": ("back", "right", "belly",
+    "left", "back"), ..., "back->sitting"."""
+    routes: dict[str, tuple[str, ...]] = {}
+    for t in PAIRS:
+        routes[f"back->{t}"] = ("back", t)
+        routes[f"{t}->back"] = (t, "back")
+    for name, legs in ROLLS.items():
+        routes[f"roll {name}"] = ("back", *legs)
+    routes["back->sitting"] = ("back", "sitting")
+    return routes

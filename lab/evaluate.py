@@ -46,7 +46,7 @@ from brain import Agent
 from core.checkpoint import axes_of
 from core.iteration import act, observe
 from hardware.errors import BadConfigError
-from hardware.postures import NAMED_TILTS, NAMED_UP
+from hardware.postures import NAMED_TILTS, NAMED_UP, PAIRS, ROLLS
 from hardware.sim.bioloid import SERVO_NAMES as BIOLOID_NAMES
 from lab.train import CONFIG_NAME, check_tilt_axes, checkpoint_path, load_checkpoint, make_robot, one_line
 from server.cli import CliError
@@ -55,8 +55,6 @@ log = logging.getLogger(__name__)
 
 SETUP_RETRIES = 2  # extra go-tos to get into X before testing X -> back
 UPRIGHT_TILT = (0.0, 0.0)  # standing: the accelerometer reads no tilt
-PAIRS = ("right", "left", "belly")
-ROLLS = {"cw": ("right", "belly", "left", "back"), "ccw": ("left", "belly", "right", "back")}
 UPRIGHT = ("sitting", "standing")
 TESTS_ORDER = (*PAIRS, *ROLLS, *UPRIGHT)  # stable per-test seeds (hash() of a str is salted per process)
 

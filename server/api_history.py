@@ -422,13 +422,21 @@ async def goto_preview(runtime: RuntimeDep, state: int | None = Query(None, ge=0
     if not 0 <= target < agent.space.n:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"state {target} is outside 0..{agent.space.n - 1}")
     steps = int(agent.config.goto_max_steps)
-    _, q = agent.planner.goto_values(target)
-    reach = agent.planner.reach_probability(target, q, horizon=steps)
+    _, reach = agent.goto_plan(target, steps)  # what POST /api/goto would start, G2 included
     here = runtime.state
     p = float(reach[here]) if here is not None else 0.0
     visited = bool(agent.visits[target] > 0)
     return {"target": target, "posture": posture, "from": here, "p_reach": p, "max_steps": steps,
             "visited": visited, "reachable": bool(visited and p >= agent.config.goto_min_p)}
+
+
+@router.get("/skills")
+async def skills(runtime: RuntimeDep) -> dict[str, Any]:
+    """What the brain believes of the thesis's go-to tests (section 5.3.3) now: per test its route
+    of named postures, each leg's probability that go-to reaches it within the step limit, and
+    their product ``p``. From the live brain's P_SA (a few value iterations, on the loop, as
+    the preview is); nothing is started. ``curiosom evaluate`` tests the same on the body."""
+    return runtime.believed_skills()
 
 
 class SpeedBody(Strict):

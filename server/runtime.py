@@ -36,7 +36,7 @@ import numpy as np
 from core.iteration import act, observe
 from hardware.errors import CommunicationError, CuriosomError, SimulationDivergedError
 from hardware.interlock import MotionPermit
-from hardware.postures import NAMED_TILTS, NAMED_UP, named_reading, posture_names
+from hardware.postures import NAMED_TILTS, NAMED_UP, named_reading, posture_names, thesis_routes
 from hardware.robot import Robot
 from hardware.thermal import RestRequired
 from server import sdnotify
@@ -466,6 +466,33 @@ class Runtime:
             index, _ = space.state_of(g)
             return int(index)
         raise InvalidTargetError("give one of state, k or posture")
+
+    def believed_skills(self) -> dict[str, Any]:
+        """What the brain believes of the thesis's go-to tests (section 5.3.3): per test, the
+        probability that go-to reaches each leg's named posture from the previous one within the
+        step limit, on the P_SA of now (``Agent.goto_plan``, as a go-to by name would aim), and
+        for a route of several legs their product. A path counts only if every attempt on it
+        succeeds (the preview's p(reach)): the success model does not know where a miss leads.
+        Nothing moves and nothing is learnt; the body's own answer is ``curiosom evaluate``'s."""
+        agent = self.agent
+        steps = int(agent.config.goto_max_steps)
+        routes = thesis_routes()
+        names = sorted({n for r in routes.values() for n in r})
+        states = {n: self.resolve_target(posture=n) for n in names}
+        reach: dict[int, np.ndarray] = {}
+
+        def leg(a: str, b: str) -> float:
+            t = states[b]
+            if t not in reach:
+                reach[t] = agent.goto_plan(t, steps)[1]
+            return float(reach[t][states[a]])
+
+        tests = []
+        for name, route in routes.items():
+            legs = [leg(a, b) for a, b in zip(route, route[1:])]
+            tests.append({"name": name, "route": list(route), "legs": legs, "p": float(np.prod(legs)),
+                          "visited": all(bool(agent.visits[states[n]] > 0) for n in route)})
+        return {"iteration": self.iteration, "max_steps": steps, "states": states, "tests": tests}
 
     def goto(self, target: int, max_steps: int | None = None) -> dict[str, Any]:
         """Freeze the hyperSOM and follow the go-to policy to ``target`` (thesis 3.2.5).

@@ -385,6 +385,10 @@ def test_goto_retry_plans_a_failed_attempt_as_a_retry(retry, first):
         setattr(q_stay, k, getattr(pl, k).copy())
     want = q_stay.goto_values(t)[1] if retry else pl.goto_values(t)[1]
     assert np.array_equal(a._goto_q, want)
+    # goto_plan (the preview's and /api/skills's) is the plan start_goto makes, retries included
+    q, reach = a.goto_plan(t, 10)
+    assert np.array_equal(q, want) and reach[12] == pytest.approx(a.goto_info(12)["p_reach"])
+    assert np.array_equal(reach, pl.reach_probability(t, want, horizon=10))
 
 
 def test_goto_retry_is_refused_with_the_full_model():

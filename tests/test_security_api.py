@@ -152,7 +152,7 @@ def test_openapi_lists_real_status_codes_and_goto_exactly_one(sim) -> None:
 
 
 ROUTES = [("get", "/api/health"), ("get", "/api/status"), ("get", "/api/maps"), ("get", "/api/metrics"),
-          ("get", "/api/config"), ("get", "/openapi.json"), ("get", "/view/"), ("post", "/api/pause"),
+          ("get", "/api/config"), ("get", "/api/skills"), ("get", "/openapi.json"), ("get", "/view/"), ("post", "/api/pause"),
           ("post", "/api/goto")]
 
 

@@ -106,6 +106,47 @@ def test_goto_preview_starts_nothing(runs) -> None:
     assert client.get("/api/goto/preview", params={"posture": "upside-down"}).status_code == 422
 
 
+def _reach(planner, start: int, target: int, steps: int) -> float:
+    """An oracle for one leg: the thesis's go-to values, then the greedy policy's reach."""
+    _, q = planner.goto_values(target)
+    return float(planner.reach_probability(target, q, horizon=steps)[start])
+
+
+def test_skills_are_the_brains_belief_of_the_thesis_tests_and_change_nothing(runs) -> None:
+    import numpy as np
+
+    from brain import Agent
+    from tests.learner_golden import run
+
+    client, runtime = runs
+    agent = runtime.agent
+    trained = Agent(agent.config)
+    run(trained, steps=400, goto_at=-1)  # a brain that knows some ways around
+    _, arrays = trained.to_state()
+    agent.planner.load_arrays(arrays)
+    agent.visits[:] = trained.visits
+    before = {k: v.copy() for k, v in agent.planner.arrays().items()}
+    status = client.get("/api/status").json()
+    sk = client.get("/api/skills").json()
+    names = [t["name"] for t in sk["tests"]]
+    assert names == ["back->right", "right->back", "back->left", "left->back", "back->belly", "belly->back",
+                     "roll cw", "roll ccw", "back->sitting"]
+    st, steps = sk["states"], sk["max_steps"]
+    assert steps == agent.config.goto_max_steps and set(st) == {"back", "right", "left", "belly", "sitting"}
+    assert st["back"] == runtime.resolve_target(posture="back") and len(set(st.values())) == 5
+    by = {t["name"]: t for t in sk["tests"]}
+    for t in sk["tests"]:
+        route = t["route"]
+        want = [_reach(agent.planner, st[a], st[b], steps) for a, b in zip(route, route[1:])]
+        assert t["legs"] == pytest.approx(want, abs=1e-12) and t["p"] == pytest.approx(float(np.prod(want)))
+        assert t["visited"] == all(agent.visits[st[n]] > 0 for n in route)
+    assert by["roll cw"]["route"] == ["back", "right", "belly", "left", "back"] and len(by["roll ccw"]["legs"]) == 4
+    assert max(t["p"] for t in sk["tests"]) > 0.1  # the trained brain believes in some of them
+    after = client.get("/api/status").json()
+    assert after["mode"] == status["mode"] == "paused" and after["goto"] == status["goto"]
+    assert all(np.array_equal(before[k], v) for k, v in agent.planner.arrays().items())
+
+
 def test_speed_needs_the_token_and_paces_the_simulator(runs) -> None:
     client, runtime = runs
     assert client.post("/api/speed", json={"speed": 4}).status_code == 401

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 
 from tests.test_web_support import (  # noqa: F401  (browser is a fixture)
@@ -340,6 +341,39 @@ def test_the_status_strip_says_what_a_custom_learner_changed(page):
         page.wait_for_selector("#st-learner-item:not([hidden])", timeout=5000)
         assert page.locator("#st-learner").inner_text() == "custom: freeze_every 200, freeze_for 50"
         assert "differs from the thesis's learner" in page.locator("#st-learner-item").get_attribute("title")
+        assert page.errors == []
+    finally:
+        d.server.stop()
+
+
+def _skill(name, route, legs, visited=True):
+    return {"name": name, "route": route, "legs": legs, "p": float(np.prod(legs)), "visited": visited}
+
+
+def test_the_skills_panel_is_the_thesis_table_of_the_brains_belief(page):
+    d = serve(CART, period=0.1)
+    d.skills = [_skill("back->right", ["back", "right"], [0.9]), _skill("right->back", ["right", "back"], [0.7]),
+                _skill("back->left", ["back", "left"], [0.6]), _skill("left->back", ["left", "back"], [0.2]),
+                _skill("back->belly", ["back", "belly"], [0.1]), _skill("belly->back", ["belly", "back"], [0.55]),
+                _skill("roll cw", ["back", "right", "belly", "left", "back"], [0.9, 0.8, 0.9, 0.9]),
+                _skill("roll ccw", ["back", "left", "belly", "right", "back"], [0.6, 0.1, 0.5, 0.9]),
+                _skill("back->sitting", ["back", "sitting"], [0.05], visited=False)]
+    try:
+        open_live(page, d)
+        page.wait_for_function("document.querySelectorAll('#skills tbody tr').length === 5", timeout=8000)
+        rows = page.evaluate("""() => [...document.querySelectorAll('#skills tbody tr')].map(
+            tr => [...tr.cells].map(td => td.innerText.trim()))""")
+        assert rows == [["back ↔ right side", "90%", "70%", "yes"], ["back ↔ left side", "60%", "20%", "→"],
+                        ["back ↔ belly", "10%", "55%", "←"], ["rotate cw ↔ ccw", "58%", "3%", "cw"],
+                        ["back → sitting", "5%", "", "–"]]
+        roll = page.locator("#skills tbody tr[data-test='roll cw'] td:nth-child(2) .p")
+        assert roll.get_attribute("title") == "back → right → belly → left → back: 90% × 80% × 90% × 90%"
+        assert "unvisited" in page.locator("#skills tbody tr[data-test='back->sitting'] .p").get_attribute("class")
+        assert page.locator("#skills-note").inner_text().startswith("as of iteration ")
+        # it follows the brain: a changed belief is shown at the next poll
+        d.skills = [dict(t, p=0.95, legs=[0.95]) if t["name"] == "left->back" else t for t in d.skills]
+        page.wait_for_function("""() => document.querySelector("#skills tbody tr[data-test='back->left'] td.cell")
+            .innerText === 'yes'""", timeout=12000)
         assert page.errors == []
     finally:
         d.server.stop()

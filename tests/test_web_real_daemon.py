@@ -41,6 +41,10 @@ def test_real_daemon_drives_maps_and_charts(page, real):
         "() => { const d = document.querySelector('#chart-kl').dataset; return [+d.first, +d.last, +d.points]; }")
     assert first == 1 and points == last - first + 1
     assert page.locator("#st-learner").inner_text() == "thesis"  # /api/config's learner, nothing changed
+    # The skills table is the daemon's /api/skills: five rows of the thesis's table, its percentages.
+    page.wait_for_function("document.querySelectorAll('#skills tbody tr').length === 5", timeout=8000)
+    shown = page.locator("#skills tbody tr[data-test='back->right'] td:nth-child(2)").inner_text().strip()
+    assert shown.endswith("%") and 0 <= int(shown[:-1]) <= 100
     # Hovering shows the daemon's own numbers for that state.
     x, y = page.evaluate("window.curiosom.project('mass', 0, 0.0, 0.0)")
     page.mouse.move(x, y)

@@ -247,6 +247,7 @@ class FakeDaemon:
         self.goto_max_steps = 30
         self.robot_config: dict[str, Any] = {"name": "fake", "tilt_axes": 2}  # /api/config's robot
         self.learner: dict[str, Any] = {}  # /api/config's learner and learner_differs, when a test sets them
+        self.skills: list[dict[str, Any]] = []  # /api/skills's tests, when a test sets them
         # If set, a go-to's step succeeds with this probability whatever p_reach says: a test
         # can show a p(reach) that needs no confirmation yet keep the go-to running.
         self.goto_step_success: float | None = None
@@ -466,6 +467,11 @@ class FakeDaemon:
         @app.get("/api/goto/preview")
         async def goto_preview(state: int | None = None, posture: str | None = None) -> dict[str, Any]:
             return daemon.preview({"state": state} if state is not None else {"posture": posture})
+
+        @app.get("/api/skills")
+        async def skills() -> dict[str, Any]:
+            return {"iteration": daemon.iteration, "max_steps": daemon.goto_max_steps, "states": {},
+                    "tests": daemon.skills}
 
         @app.get("/api/events")
         async def events(limit: int = 200) -> dict[str, Any]:

@@ -1,4 +1,5 @@
-/* The researcher's panels: the event log (and the charts' markers from it), the run history
+/* The researcher's panels: the event log (and the charts' markers from it), the skills the brain
+ * believes in (/api/skills), the run history
  * overlay, the comparison with an experiment (curiosom run --compare DIR), and the downloads (each chart as PNG and CSV; the whole run from the daemon's
  * /api/export/metrics, which streams it page by page). */
 import { redrawCharts } from "./app.js";
@@ -72,7 +73,64 @@ export function wirePanels(charts) {
   $("#overlay-run").addEventListener("change", (ev) => setOverlay(ev.target.value));
   $("#compare-exp").addEventListener("change", (ev) => setCompare(ev.target.value));
   loadEvents();
-  setInterval(() => { if (S.connected) loadEvents(); }, EVENTS_PERIOD_MS);
+  loadSkills();
+  setInterval(() => { if (S.connected) { loadEvents(); loadSkills(); } }, EVENTS_PERIOD_MS);
+}
+
+// ------------------------------------------------------------------ skills (thesis 5.3.3)
+// The thesis's table, one row per pair of directions, from the brain's belief (GET /api/skills).
+export const SKILL_ROWS = [
+  ["back ↔ right side", "back->right", "right->back"],
+  ["back ↔ left side", "back->left", "left->back"],
+  ["back ↔ belly", "back->belly", "belly->back"],
+  ["rotate cw ↔ ccw", "roll cw", "roll ccw"],
+  ["back → sitting", "back->sitting", null],
+];
+export const SKILL_WORKS = 0.5; // as curiosom evaluate's default --threshold
+export function skillCell(a, b, rotation) {
+  const ok = (t) => !!t && isNum(t.p) && t.p >= SKILL_WORKS;
+  const x = ok(a), y = ok(b);
+  if (b === undefined) return x ? "yes" : "–";
+  if (rotation) return x && y ? "yes" : x ? "cw" : y ? "ccw" : "–";
+  return x && y ? "yes" : x ? "→" : y ? "←" : "–";
+}
+function skillPart(t) {
+  const td = el("td");
+  if (!t) return td;
+  const pct = `${Math.round(100 * t.p)}%`;
+  const span = el("span", { class: `p${t.p >= SKILL_WORKS ? " works" : ""}${t.visited ? "" : " unvisited"}`,
+    title: `${t.route.join(" → ")}: ${t.legs.map((l) => `${Math.round(100 * l)}%`).join(" × ")}`
+      + (t.visited ? "" : " (a posture on the way was never visited)") });
+  const bar = el("span", { class: "bar" });
+  const fill = el("i");
+  fill.style.width = `${Math.max(0, Math.min(100, 100 * t.p))}%`;
+  bar.appendChild(fill);
+  span.appendChild(bar);
+  span.appendChild(el("span", { class: "v" }, pct));
+  td.appendChild(span);
+  return td;
+}
+export function renderSkills(res) {
+  const body = $("#skills tbody");
+  if (!body) return;
+  const by = Object.fromEntries(((res && res.tests) || []).map((t) => [t.name, t]));
+  body.innerHTML = "";
+  for (const [label, a, b] of SKILL_ROWS) {
+    const tr = el("tr", { "data-test": a });
+    tr.appendChild(el("td", {}, label));
+    tr.appendChild(skillPart(by[a]));
+    tr.appendChild(b ? skillPart(by[b]) : el("td", { class: "muted" }, ""));
+    tr.appendChild(el("td", { class: "cell" }, by[a] ? skillCell(by[a], b ? by[b] : undefined, a === "roll cw") : "—"));
+    body.appendChild(tr);
+  }
+  $("#skills-note").textContent = res && isNum(res.iteration)
+    ? `as of iteration ${res.iteration} · within ${res.max_steps} steps` : "";
+}
+export async function loadSkills() {
+  let res;
+  try { res = await api("GET", "api/skills"); } catch (_) { return; }
+  S.skills = res;
+  renderSkills(res);
 }
 
 // ------------------------------------------------------------------ event log
