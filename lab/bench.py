@@ -39,9 +39,11 @@ class ToyBody:
 
 
 # Every learner option of issue 12 at once (docs/algorithm.md, "Learner options") but L9 and L10,
-# which cost nothing per step (README, "Benchmarks").
+# which cost nothing per step (README, "Benchmarks"). L11 is in: a rehearsal step solves the
+# go-to values once more, so a quarter of the steps (50 of every 200) cost more.
 ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
-                                   fail_value="stay", chooser="conn", train_x="goal")
+                                   fail_value="stay", chooser="conn", train_x="goal",
+                                   rehearse_every=200, rehearse_for=50)
 
 
 def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0,
