@@ -101,6 +101,7 @@ class Runtime:
         self.goal: int | None = None
         self.g: list[float] | None = last.get("g")
         self._g3: float | None = last.get("g3")
+        self._skills: tuple[tuple[Any, ...], dict[str, Any]] | None = None  # believed_skills's last answer
         # flags the mode is derived from
         self._paused = settings.paused
         self._stopped = False
@@ -475,6 +476,12 @@ class Runtime:
         succeeds (the preview's p(reach)): the success model does not know where a miss leads.
         Nothing moves and nothing is learnt; the body's own answer is ``curiosom evaluate``'s."""
         agent = self.agent
+        # The belief changes only when the brain steps: one computation per brain iteration, so
+        # polling clients (or a page hammering this unauthenticated GET) cannot keep the event
+        # loop busy with value iterations (~70 ms each on a 100x100 grid).
+        key = (id(agent), agent.iteration, self._g3)
+        if self._skills is not None and self._skills[0] == key:
+            return self._skills[1]
         steps = int(agent.config.goto_max_steps)
         routes = thesis_routes()
         names = sorted({n for r in routes.values() for n in r})
@@ -492,7 +499,9 @@ class Runtime:
             legs = [leg(a, b) for a, b in zip(route, route[1:])]
             tests.append({"name": name, "route": list(route), "legs": legs, "p": float(np.prod(legs)),
                           "visited": all(bool(agent.visits[states[n]] > 0) for n in route)})
-        return {"iteration": self.iteration, "max_steps": steps, "states": states, "tests": tests}
+        out = {"iteration": self.iteration, "max_steps": steps, "states": states, "tests": tests}
+        self._skills = (key, out)
+        return out
 
     def goto(self, target: int, max_steps: int | None = None) -> dict[str, Any]:
         """Freeze the hyperSOM and follow the go-to policy to ``target`` (thesis 3.2.5).

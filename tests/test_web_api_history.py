@@ -147,6 +147,23 @@ def test_skills_are_the_brains_belief_of_the_thesis_tests_and_change_nothing(run
     assert all(np.array_equal(before[k], v) for k, v in agent.planner.arrays().items())
 
 
+def test_skills_are_computed_once_per_brain_iteration(runs, monkeypatch) -> None:
+    client, runtime = runs
+    agent = runtime.agent
+    plans = []
+    real = agent.goto_plan
+    monkeypatch.setattr(agent, "goto_plan", lambda *a, **k: plans.append(a) or real(*a, **k))
+    monkeypatch.setattr(agent, "iteration", agent.iteration + 1)  # as a step would: the cached answer is stale
+    first = client.get("/api/skills").json()
+    assert len(plans) == 5  # one plan per named target
+    for _ in range(20):  # polling, or a page hammering the route, costs nothing more
+        assert client.get("/api/skills").json() == first
+    assert len(plans) == 5
+    monkeypatch.setattr(agent, "iteration", agent.iteration + 1)
+    client.get("/api/skills")
+    assert len(plans) == 10
+
+
 def test_speed_needs_the_token_and_paces_the_simulator(runs) -> None:
     client, runtime = runs
     assert client.post("/api/speed", json={"speed": 4}).status_code == 401
