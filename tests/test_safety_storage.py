@@ -72,21 +72,27 @@ def small_disk(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Disk
 
 
 def fill(disk: Path) -> Path:
-    """Write a filler file until the filesystem is full; returns it (delete it to free space)."""
+    """Write a filler file until the filesystem is full; returns it (delete it to free space).
+
+    A daemon writing to the same filesystem may free a little space meanwhile (a checkpoint's
+    temporary file removed after its failed write), so the filling is repeated until one more
+    byte does not fit."""
     filler = disk / "filler"
-    fd = os.open(filler, os.O_WRONLY | os.O_CREAT, 0o600)
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
     try:
-        for size in (1 << 16, 4096, 1):
-            with contextlib.suppress(OSError):
-                while True:
-                    os.write(fd, b"\0" * size)
+        for _ in range(50):
+            for size in (1 << 16, 4096, 1):
+                with contextlib.suppress(OSError):
+                    while True:
+                        os.write(fd, b"\0" * size)
+            try:
+                os.write(fd, b"\0")
+            except OSError as exc:
+                assert exc.errno == errno.ENOSPC
+                return filler
     finally:
         os.close(fd)
-    with pytest.raises(OSError) as exc:
-        os.write(fd := os.open(filler, os.O_WRONLY | os.O_APPEND), b"\0")
-    os.close(fd)
-    assert exc.value.errno == errno.ENOSPC
-    return filler
+    raise AssertionError(f"{disk} did not stay full")
 
 
 def test_full_disk_never_blocks_stop_resume_or_the_recovery(small_disk: Disk, caplog) -> None:
