@@ -384,9 +384,19 @@ async def _validation_error(_request: Request, exc: RequestValidationError) -> J
 FRAME_HEADERS = [(b"x-frame-options", b"SAMEORIGIN"), (b"content-security-policy", b"frame-ancestors 'self'")]
 
 
+# What a browser says of a request's initiator (Fetch Metadata): "same-origin" for our own
+# pages, "none" for a typed address or a bookmark; no header from curl, scripts and older
+# browsers. A page of another site (or of another port: "same-site") may still make a browser
+# send GETs here, a no-cors fetch or an <img>, even though it can never read the answer; such
+# requests are refused before any route runs, so they cannot make the daemon work (a value
+# iteration on the event loop, a whole-run export) while people stand next to the robot.
+FOREIGN_FETCH_SITES = (b"cross-site", b"same-site")
+
+
 class HostCheck:
     """Refuse every request whose Host is not one of our names (DNS rebinding), HTTP and
-    websocket alike, before any route runs; every HTTP answer says who may frame it."""
+    websocket alike, and every /api/ request a browser says another site's page made, before
+    any route runs; every HTTP answer says who may frame it."""
 
     def __init__(self, app: Any, settings: Settings) -> None:
         self.app = app
@@ -407,6 +417,13 @@ class HostCheck:
                 return
         if scope["type"] != "http":
             await self.app(scope, receive, send)
+            return
+        site = next((v for k, v in scope.get("headers", ()) if k == b"sec-fetch-site"), None)
+        if site in FOREIGN_FETCH_SITES and scope.get("path", "").startswith("/api/"):
+            log.warning("%s %s from a %s page refused", scope.get("method"), scope.get("path"), site.decode())
+            response = JSONResponse({"detail": f"a {site.decode()} request: this daemon's API answers its own "
+                                               "pages only (Sec-Fetch-Site)"}, status.HTTP_403_FORBIDDEN)
+            await response(scope, receive, send)
             return
 
         async def framed(message: dict[str, Any]) -> None:

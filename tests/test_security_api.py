@@ -168,6 +168,40 @@ def test_a_foreign_host_is_refused_on_every_route(sim, method: str, path: str, h
     assert status(client)["mode"] == before["mode"]
 
 
+API_ROUTES = [r for r in ROUTES if r[1].startswith("/api/")] + [("get", "/api/goto/preview?posture=back"),
+                                                                ("get", "/api/export/metrics"), ("post", "/api/stop")]
+
+
+@pytest.mark.parametrize("method,path", API_ROUTES)
+@pytest.mark.parametrize("site", ["cross-site", "same-site"])
+def test_another_sites_page_gets_nothing_from_the_api(sim, method: str, path: str, site: str) -> None:
+    """A page of another site (or port) can make a browser send a GET here (a no-cors fetch,
+    an <img>) without reading the answer; the browser says so, and nothing runs."""
+    client, runtime = sim
+    before = status(client)
+    calls = []
+    real = runtime.believed_skills
+    runtime.believed_skills = lambda: calls.append(1) or real()  # type: ignore[method-assign]
+    try:
+        r = client.request(method, path, headers={**H, "sec-fetch-site": site},
+                           json={"posture": "back"} if method == "post" else None)
+    finally:
+        del runtime.believed_skills
+    assert r.status_code == 403, (site, r.status_code, r.text)
+    assert r.json()["detail"] == f"a {site} request: this daemon's API answers its own pages only (Sec-Fetch-Site)"
+    assert calls == [] and status(client)["mode"] == before["mode"] == "paused"
+
+
+@pytest.mark.parametrize("site", ["same-origin", "none", None])
+def test_our_own_pages_typed_addresses_and_scripts_are_served(sim, site: str | None) -> None:
+    client, _ = sim
+    headers = {"sec-fetch-site": site} if site else {}
+    assert client.get("/api/skills", headers=headers).status_code == 200
+    assert client.get("/openapi.json", headers=headers).status_code == 200
+    # the dashboard itself may be opened from a link on another site; only /api/ is guarded
+    assert client.get("/view/", headers={"sec-fetch-site": "cross-site"}).status_code != 403
+
+
 @pytest.mark.parametrize("host", ["127.0.0.1:8000", "localhost", "LOCALHOST:1", "[::1]:8000", "127.0.0.2"])
 def test_loopback_hosts_are_served(sim, host: str) -> None:
     client, _ = sim

@@ -100,3 +100,37 @@ def test_real_daemon_asks_for_the_token(page, real):
     page.wait_for_selector(".toast.ok >> text=Checkpoint", timeout=10000)
     assert list((real.settings.data_dir).rglob("*.npz")) or list((real.settings.data_dir).rglob("*checkpoint*"))
     assert [e for e in page.errors if "401" not in e] == []
+
+
+def test_another_sites_page_cannot_make_the_daemon_work(page, real):
+    """A page served from another origin (localhost on another port: another site to Chromium)
+    sends what any page can send without CORS: a no-cors fetch of the skills, an <img> of the
+    whole-run export, a no-cors POST of a go-to. Chromium marks them with Sec-Fetch-Site and
+    the daemon runs none of them; the dashboard's own page still gets its answers."""
+    from fastapi import FastAPI
+    from fastapi.responses import HTMLResponse
+
+    from tests.test_web_support import UvicornThread
+
+    calls = []
+    runtime = real.runtime
+    believed = runtime.believed_skills
+    runtime.believed_skills = lambda: calls.append(1) or believed()  # type: ignore[method-assign]
+    foreign = FastAPI()
+    foreign.get("/")(lambda: HTMLResponse("<!doctype html><title>elsewhere</title>"))
+    other = UvicornThread(foreign).start()
+    try:
+        page.goto(other.url.replace("127.0.0.1", "localhost") + "/")
+        page.evaluate("""async (t) => {
+            await fetch(t + '/api/skills', {mode: 'no-cors'});
+            await fetch(t + '/api/goto', {mode: 'no-cors', method: 'POST', body: '{"posture": "belly"}'});
+            await new Promise(r => { const i = new Image(); i.onerror = i.onload = r; i.src = t + '/api/export/metrics'; });
+        }""", real.url)
+        time.sleep(0.3)
+        assert calls == [] and runtime.mode != "goto"
+        open_live(page, real.url, REAL_TOKEN, min_iteration=2)  # the daemon's own page: served
+        page.wait_for_function("document.querySelectorAll('#skills tbody tr').length === 5", timeout=8000)
+        assert calls, "the dashboard's own poll of /api/skills was refused"
+    finally:
+        other.stop()
+        del runtime.believed_skills
