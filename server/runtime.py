@@ -479,7 +479,7 @@ class Runtime:
         # The belief changes only when the brain steps: one computation per brain iteration, so
         # polling clients (or a page hammering this unauthenticated GET) cannot keep the event
         # loop busy with value iterations (~70 ms each on a 100x100 grid).
-        key = (id(agent), agent.iteration, self._g3)
+        key = (agent, agent.iteration, self._g3)
         if self._skills is not None and self._skills[0] == key:
             return self._skills[1]
         steps = int(agent.config.goto_max_steps)

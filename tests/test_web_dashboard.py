@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 
 from tests.test_web_support import (  # noqa: F401  (browser is a fixture)
@@ -21,6 +20,7 @@ from tests.test_web_support import (  # noqa: F401  (browser is a fixture)
     spherical_geometry,
 )
 from tests.test_web_support import open_live as support_open_live
+from tests.test_web_support import sample_skills
 
 pytestmark = BROWSER_MARKS
 
@@ -346,18 +346,9 @@ def test_the_status_strip_says_what_a_custom_learner_changed(page):
         d.server.stop()
 
 
-def _skill(name, route, legs, visited=True):
-    return {"name": name, "route": route, "legs": legs, "p": float(np.prod(legs)), "visited": visited}
-
-
 def test_the_skills_panel_is_the_thesis_table_of_the_brains_belief(page):
     d = serve(CART, period=0.1)
-    d.skills = [_skill("back->right", ["back", "right"], [0.9]), _skill("right->back", ["right", "back"], [0.7]),
-                _skill("back->left", ["back", "left"], [0.6]), _skill("left->back", ["left", "back"], [0.2]),
-                _skill("back->belly", ["back", "belly"], [0.1]), _skill("belly->back", ["belly", "back"], [0.55]),
-                _skill("roll cw", ["back", "right", "belly", "left", "back"], [0.9, 0.8, 0.9, 0.9]),
-                _skill("roll ccw", ["back", "left", "belly", "right", "back"], [0.6, 0.1, 0.5, 0.9]),
-                _skill("back->sitting", ["back", "sitting"], [0.05], visited=False)]
+    d.skills = sample_skills()
     try:
         open_live(page, d)
         page.wait_for_function("document.querySelectorAll('#skills tbody tr').length === 5", timeout=8000)

@@ -20,6 +20,7 @@ from tests.test_web_support import (  # noqa: F401  (browser is a fixture)
     cartesian_geometry,
     new_page,
     open_live,
+    sample_skills,
     wait_until,
 )
 
@@ -211,8 +212,10 @@ def test_histogram_axis_has_headroom(desk):
 
 # ----------------------------------------------------------------------------- 8
 def test_phone_width_has_no_sideways_scroll(browser, daemon):
+    daemon.skills = sample_skills()  # the skills table with its bars, its widest state
     with new_page(browser, 390, 844, is_mobile=True, has_touch=True) as pg:
         open_live(pg, daemon.url, TOKEN, 2)
+        pg.wait_for_function("document.querySelectorAll('#skills tbody .bar').length === 9", timeout=8000)
         width = pg.evaluate("document.documentElement.scrollWidth")
         assert width <= 390, f"the page is {width} px wide"
         maps = [box(pg, f"#map-{k} .layer canvas") for k in ("mass", "vs")]

@@ -551,6 +551,19 @@ class FakeDaemon:
 REAL_TOKEN = "r" * 32
 
 
+def sample_skills() -> list[dict[str, Any]]:
+    """/api/skills's tests for a brain that believes in some of them (the fake daemon's skills)."""
+    def skill(name: str, route: list[str], legs: list[float], visited: bool = True) -> dict[str, Any]:
+        return {"name": name, "route": route, "legs": legs, "p": float(np.prod(legs)), "visited": visited}
+
+    return [skill("back->right", ["back", "right"], [0.9]), skill("right->back", ["right", "back"], [0.7]),
+            skill("back->left", ["back", "left"], [0.6]), skill("left->back", ["left", "back"], [0.2]),
+            skill("back->belly", ["back", "belly"], [0.1]), skill("belly->back", ["belly", "back"], [0.55]),
+            skill("roll cw", ["back", "right", "belly", "left", "back"], [0.9, 0.8, 0.9, 0.9]),
+            skill("roll ccw", ["back", "left", "belly", "right", "back"], [0.6, 0.1, 0.5, 0.9]),
+            skill("back->sitting", ["back", "sitting"], [0.05], visited=False)]
+
+
 class RealDaemon:
     """``create_app`` over the simulated Bioloid in fast mode, served by a real uvicorn.
 
