@@ -173,5 +173,12 @@ def with_learner(settings: Any, args: argparse.Namespace) -> Any:
     default = {} if args.learner else learner_options(args, default=True)
     # the named preset, the option flags, --chooser, and the parameter flags
     given = {**learner_options(args, default=False), **parameter_options(args)}
+    if given:  # flags that are wrong by themselves are named as flags, not as the [agent] table
+        from brain import AgentConfig
+
+        try:
+            AgentConfig(dim_x=1, **{**default, **given})
+        except (TypeError, ValueError) as exc:
+            raise CliError(f"learner flags: {exc}") from exc
     agent = {**default, **settings.agent, **given}
     return settings.model_copy(update={"agent": agent})

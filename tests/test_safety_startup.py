@@ -72,6 +72,17 @@ def test_bad_agent_table_is_refused_before_the_data_directory_exists(tmp_path: P
     assert not data.exists()  # no token, no database: nothing of the refused start is left
 
 
+def test_bad_learner_flags_are_named_as_flags_and_refused_before_the_data_directory_exists(
+        tmp_path: Path, capsys) -> None:
+    data = tmp_path / "data"
+    rc = main(["run", "--rehearse-every", "10", "--rehearse-for", "10", "--data-dir", str(data), "--port", "0",
+               "--no-viser", "--fast", "--iterations", "1", "--grid", "3x3"])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert rc == 2 and err == ["curiosom: error: learner flags: rehearse_for must be in 1..rehearse_every - 1 "
+                               "(and both 0 for no rehearsal), got rehearse_every=10, rehearse_for=10"], (rc, err)
+    assert not data.exists()
+
+
 def test_brain_that_is_a_directory(tmp_path: Path, capsys) -> None:
     data = tmp_path / "data"
     (data / "brain.npz").mkdir(parents=True)
