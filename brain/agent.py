@@ -139,6 +139,11 @@ class AgentConfig:
 _NUMBERS = ("lam", "xi", "gamma", "max_ts", "max_tsa", "goto_min_p", "vi_tol", "edge_threshold", "radius_scale")
 
 
+def _in_last(t: int, every: int, last: int) -> bool:
+    """Whether step t is one of the last ``last`` of its period of ``every`` (L9, L11; 0: never)."""
+    return bool(every) and t % every >= every - last
+
+
 def _count(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
@@ -335,16 +340,14 @@ class Agent:
         """L9: whether the datapoint of step ``iteration`` (default: the next step's, the agent's
         iteration, 0 before the first step) is in a frozen period: the last ``freeze_for`` of every
         ``freeze_every`` steps."""
-        every = self.config.freeze_every
-        t = self.iteration if iteration is None else iteration
-        return bool(every) and t % every >= every - self.config.freeze_for
+        return _in_last(self.iteration if iteration is None else iteration,
+                        self.config.freeze_every, self.config.freeze_for)
 
     def rehearse_phase(self, iteration: int | None = None) -> bool:
         """L11: whether the attempt whose datapoint is step ``iteration`` (default: the attempt
         chosen next) is a rehearsal: the last ``rehearse_for`` of every ``rehearse_every`` steps."""
-        every = self.config.rehearse_every
-        t = self.iteration if iteration is None else iteration
-        return bool(every) and t % every >= every - self.config.rehearse_for
+        return _in_last(self.iteration if iteration is None else iteration,
+                        self.config.rehearse_every, self.config.rehearse_for)
 
     def _rehearsal_q(self, s: int) -> np.ndarray | None:
         """L11: the go-to Q (section 3.2.5, on today's P_SA) toward the rehearsal's target, or None
@@ -362,7 +365,7 @@ class Agent:
                 return None
             r = self.rehearsal = {"target": int(cand[self.rng.integers(len(cand))]), "steps": 0}
         r["steps"] += 1
-        return self.planner.goto_values(r["target"], retry=self.config.goto_retry)[1]
+        return self._goto_q_toward(r["target"])
 
     def _rho(self, s: int) -> float:
         """The success probability 1 - rho of eq 3.9 for one node (the mass chooser's measure)."""
@@ -403,9 +406,13 @@ class Agent:
         """The go-to policy's Q toward ``target`` (section 3.2.5, with G2's retries if on) and, per
         state, the probability that following it greedily reaches the target within ``steps``
         attempts (default ``goto_max_steps``) on the P_SA of now. Changes nothing."""
-        _, q = self.planner.goto_values(int(target), retry=self.config.goto_retry)
+        q = self._goto_q_toward(int(target))
         horizon = self.config.goto_max_steps if steps is None else steps
         return q, self.planner.reach_probability(int(target), q, horizon=horizon)
+
+    def _goto_q_toward(self, target: int) -> np.ndarray:
+        """Q of the go-to reward toward ``target`` (section 3.2.5; G2's retries if on)."""
+        return self.planner.goto_values(target, retry=self.config.goto_retry)[1]
 
     def stop_goto(self) -> None:
         """Cancel a go-to; learning resumes with the next step."""
