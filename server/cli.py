@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "lab.unit",  # curiosom maze, curiosom manifold
     "lab.bench",  # curiosom bench brain|sim|experiment
     "lab.experiment",  # curiosom experiment, curiosom report
+    "lab.reach",  # curiosom reach
     "hardware.calibrate",  # curiosom calibrate
 ]
 

@@ -8,6 +8,7 @@ filter chain as the real device (``hardware.sensor``). Physics is stepped in chu
 from __future__ import annotations
 
 import asyncio
+import copy
 import logging
 import math
 import time
@@ -289,6 +290,31 @@ class SimRobot(Robot):
             "real_time_factor": (float(self.data.time) - self._sim0) / wall if wall > 0 else None,
             "contacts": int(self.data.ncon),
         }
+
+    # ----- snapshots (lab/reach.py) -----
+    def snapshot(self) -> dict[str, Any]:
+        """Everything that decides what happens next: the physics (with ctrl and the sensor's
+        history ring), the sensor filter and noise stream, torque. ``restore`` of it makes the
+        same commands give the same result, bit for bit. Changes nothing; no physics is run."""
+        self._check_connected()
+        state = np.empty(mujoco.mj_stateSize(self.model, _STATE))
+        mujoco.mj_getState(self.model, self.data, state, _STATE)
+        return {"state": state, "unread_t": self._unread_t, "filter": copy.deepcopy(self._filter),
+                "rng": copy.deepcopy(self._rng.bit_generator.state), "noise": self._noise.copy(),
+                "noise_pos": self._noise_pos, "torque": self._torque}
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Go back to a ``snapshot`` of this robot (counters such as ``steps`` keep counting)."""
+        self._check_connected()
+        mujoco.mj_setState(self.model, self.data, snap["state"], _STATE)
+        mujoco.mj_forward(self.model, self.data)
+        self._unread_t = float(snap["unread_t"])
+        self._filter = copy.deepcopy(snap["filter"])
+        self._rng.bit_generator.state = copy.deepcopy(snap["rng"])
+        self._noise, self._noise_pos = snap["noise"].copy(), int(snap["noise_pos"])
+        self._set_torque(bool(snap["torque"]))
+        self._warnings = self._bad_warnings()  # MuJoCo's counters are not state: keep counting from now
+        self._mark_stable()
 
     # ----- viewer helpers -----
     def mj_model(self) -> mujoco.MjModel:
