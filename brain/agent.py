@@ -16,6 +16,7 @@ from brain.states import GridSpec, StateSpace, make_space
 
 EDGE_USES = ("both", "goto")
 TRAIN_XS = ("present", "goal")
+TRAIN_ONS = ("all", "arrivals")
 FORMAT = "curiosom-brain"
 FORMAT_VERSION = 1
 
@@ -54,6 +55,10 @@ class AgentConfig:
     ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
     fail_value: str = "none"  # L6: "none" (C3) or "stay" (a failure keeps gamma V(s_i))
     train_x: str = "present"  # L8: the datapoint's x is the posture read after the rest (thesis) or the "goal" sent
+    # L12 (beyond the thesis; docs/sim.md, "What one posture move can do"): "arrivals" trains a
+    # node's posture and mass only on moves that arrived from another state, so x_B learns to
+    # bring the body into B, not to keep it there; a move that stayed still decays a failed goal.
+    train_on: str = "all"
     # L9 (section 6.2.7): of every freeze_every learning steps, the last freeze_for leave the
     # hyperSOM (masses and direct coordinates, edges too) as it is; the planner still learns.
     freeze_every: int = 0
@@ -93,6 +98,7 @@ class AgentConfig:
             ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
             ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
+            ("train_on", self.train_on in TRAIN_ONS, f"one of {TRAIN_ONS}"),
             ("freeze_every", _count(self.freeze_every), "an integer >= 0"),
             ("freeze_for", _count(self.freeze_for), "an integer >= 0"),
             ("rehearse_every", _count(self.rehearse_every), "an integer >= 0"),
@@ -104,6 +110,9 @@ class AgentConfig:
         for name, ok, what in checks:
             if not ok:
                 raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
+        if self.train_on == "arrivals" and self.sa_mass:
+            raise ValueError("train_on='arrivals' needs sa_mass=False (L2 builds a node's mass from its "
+                             "incoming state-actions itself)")
         if self.edge_use != "both" and not self.edge_postures:
             raise ValueError(f"edge_use={self.edge_use!r} needs edge_postures=True (it says where edge postures are used)")
         if self.fail_value == "stay" and self.transition_model == "full":
@@ -282,6 +291,8 @@ class Agent:
             rho_before = self._rho(goal) if self.config.chooser == "mass" and goal is not None else 0.0
             if not train:
                 pass  # L9: masses, postures and edges stay as they are; the planner learns below
+            elif self.config.train_on == "arrivals" and prev is not None and s_c == prev:
+                self.som.decay(s_c, goal, prev)  # L12: a move that stayed trains no node
             elif self.config.sa_mass or self.config.decay_start:
                 self.som.update(x, m_prime, s_c, goal, prev)
             else:

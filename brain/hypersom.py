@@ -60,11 +60,18 @@ class HyperSOM:
         if self.sa_mass:
             self._update_sa(x, m_prime, i_c, i_g, i_p)
             return
+        self.decay(i_c, i_g, i_p)
+        self._train(x, m_prime, i_c)
+
+    def decay(self, i_c: int, i_g: int | None, i_p: int | None = None) -> None:
+        """Algorithm 2's decay alone: a failed transition (i_c != i_g) decays the goal's mass (eq
+        2.18), and with L3 the start node's; no node is trained. (Not for sa_mass maps.)"""
+        if self.frozen:
+            return
         if i_g is not None and i_c != i_g:
             self.m[i_g] *= self.lam  # eq 2.18: a failed transition decays the goal's mass
             if self.decay_start and i_p is not None and i_p != i_g:
                 self.m[i_p] *= self.lam  # section 6.2.7: the start node too
-        self._train(x, m_prime, i_c)
 
     def _train(self, x: np.ndarray, m_prime: float, i_c: int) -> None:
         if not self.generalize:

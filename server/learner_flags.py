@@ -9,7 +9,7 @@ import argparse
 import math
 from typing import Any
 
-from brain.agent import EDGE_USES, TRAIN_XS
+from brain.agent import EDGE_USES, TRAIN_ONS, TRAIN_XS
 from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
@@ -67,6 +67,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--train-x", choices=list(TRAIN_XS), default=None,
                    help="L8: the hyperSOM learns the posture read after the rest ('present', the thesis) "
                         "or the one sent ('goal')")
+    g.add_argument("--train-on", choices=list(TRAIN_ONS), default=None,
+                   help="L12: the hyperSOM trains on every move ('all', the thesis) or only on moves that "
+                        "arrived from another state ('arrivals')")
     g.add_argument("--freeze-every", type=_count, default=None, metavar="N",
                    help="L9: a period of N learning steps whose last --freeze-for steps leave the hyperSOM "
                         "frozen while the planner learns (default 0, off)")

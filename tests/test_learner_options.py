@@ -324,6 +324,53 @@ def test_thesis_checkpoint_converts_to_the_posture_sent():
         AgentConfig(train_x="target")
 
 
+# -- L12: the map trains on arrivals only -----------------------------------------------------
+@pytest.mark.parametrize("train_x", ["present", "goal"])
+def test_arrivals_train_the_map_and_a_move_that_stays_only_decays_its_goal(train_x):
+    cfg = AgentConfig(dim_x=3, train_on="arrivals", train_x=train_x)
+    a = Agent(cfg)
+    sp = a.space
+    # state 12, 12 (stayed), 13 (arrived), 13 (stayed), 7 (arrived)
+    read = [np.full(3, 0.1), np.array([0.5, -0.2, 0.3]), np.array([-0.4, 0.6, 0.0]), np.full(3, -0.3),
+            np.array([0.2, 0.2, -0.7])]
+    states = [12, 12, 13, 13, 7]
+    som = HyperSOM(make_space(cfg.grid, cfg.ra), 3)
+    thesis_som = HyperSOM(make_space(cfg.grid, cfg.ra), 3)
+    prev, sent = None, None
+    for x, s in zip(read, states):
+        goal = a.pending[1] if a.pending is not None else None
+        datum = x if train_x == "present" or sent is None else sent
+        res = a.step(x, sp.g[s])
+        s_c, m_prime = sp.state_of(sp.g[s])
+        thesis_som.update(datum, m_prime, s_c, goal)
+        if prev is not None and s_c == prev:
+            if goal is not None and goal != s_c:
+                som.m[goal] *= cfg.lam  # eq 2.18 all the same
+        else:
+            som.update(datum, m_prime, s_c, goal)
+        prev, sent = s_c, res.x_target
+    assert np.array_equal(a.som.x, som.x) and np.array_equal(a.som.m, som.m)
+    assert not np.array_equal(a.som.x, thesis_som.x)  # the two stays would have trained the thesis's map
+
+
+def test_arrivals_is_checked_and_refused_with_state_action_mass_and_checkpoints_continue_it():
+    with pytest.raises(ValueError, match="train_on must be one of"):
+        AgentConfig(train_on="moves")
+    with pytest.raises(ValueError, match="train_on='arrivals' needs sa_mass=False"):
+        AgentConfig(train_on="arrivals", sa_mass=True)
+    a = Agent(AgentConfig(dim_x=4, train_on="arrivals", train_x="goal", decay_start=True))
+    run(a, steps=120, goto_at=1000)
+    assert a.config.learner == "custom"
+    header, arrays = a.to_state()
+    b = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    same_runs(a, b, steps=60)
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=60, goto_at=1000)
+    h, arr = thesis.to_state()
+    conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, train_on="arrivals"))
+    assert conv.config.train_on == "arrivals" and np.array_equal(conv.som.x, thesis.som.x)
+
+
 # -- checkpoints: the learner is recorded, converted or refused ------------------------------
 def test_every_option_on_saves_and_continues_bit_identically():
     a = Agent(AgentConfig(dim_x=4, **ALL_ON))
