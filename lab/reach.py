@@ -238,6 +238,11 @@ async def _reach_seed(seed: int, cfg: ReachConfig, brains: list[dict[str, list[f
                 r = await _search(body, b, cands, search[a], {a: judge[a]}, rng, keep=len(cands))
                 out["best"][a][b] = {**r, "held_out": r["held_out"][a], "n_held_out": r["n_held_out"][a],
                                      "survey_hits": len(hits[a][b])}
+        # ... and the mean of the survey's hits, which is what a centre-of-mass node trained on
+        # those successes alone would hold (eq 2.17 with equal masses).
+        out["mean_hits"] = {a: {b: {"held_out": await body.score(np.mean(hits[a][b], axis=0), judge[a], b),
+                                    "n_held_out": len(judge[a]), "hits": len(hits[a][b])}
+                                for b in TARGETS if b != a and hits[a][b]} for a in cfg.from_postures}
     finally:
         await body.robot.close()
     out["moves"] = body.moves
@@ -323,6 +328,10 @@ def summarize(seeds: list[dict[str, Any]], learner: dict[str, Any] | None = None
         if shared:
             ks, ns = sum(r["held_out"][a] for r in shared), sum(r["n_held_out"][a] for r in shared)
             row.update(shared_held_out=ks, n_shared=ns, shared_rate=ks / ns if ns else 0.0, shared_ci=list(wilson(ks, ns)))
+        means = [s["mean_hits"][a][b] for s in seeds if b in s.get("mean_hits", {}).get(a, {})]
+        if means:
+            km, nm = sum(r["held_out"] for r in means), sum(r["n_held_out"] for r in means)
+            row.update(mean_held_out=km, n_mean=nm, mean_rate=km / nm, mean_ci=list(wilson(km, nm)))
         judged = [s["brains"] for s in seeds if s.get("brains")]
         if judged:
             kb = sum(br[a][b] for bs in judged for br in bs)
@@ -360,7 +369,9 @@ def report_md(result: dict[str, Any]) -> str:
              "- **seeds all**: seeds whose posture worked from every held-out start.",
              "- **one posture per target**: one posture for B, searched on the starts of every other start "
              "posture at once, as the thesis's node posture x_B must serve every move into B (section 6.2.6); "
-             "its success from A's held-out starts, pooled over seeds [95 % Wilson]."]
+             "its success from A's held-out starts, pooled over seeds [95 % Wilson].",
+             "- **mean of the hits**: the mean of the survey's postures that made the move (what a centre-of-mass "
+             "node trained on those successes alone would hold, eq 2.17), sent from A's held-out starts."]
     brains = "brains" in result
     if brains:
         lines.append(f"- **learned x_B**: the node posture of B's state in {len(result['brains'])} trained brains "
@@ -372,6 +383,10 @@ def report_md(result: dict[str, Any]) -> str:
     head = ("| move | in a go-to test | random postures | best posture, held out | per seed | seeds all "
             "| one posture per target |")
     sep = "|---|---|---|---|---|---|---|"
+    means = any("mean_rate" in r for r in rows)
+    if means:
+        head += " mean of the hits |"
+        sep += "---|"
     if brains:
         head += " learned x_B |"
         sep += "---|"
@@ -385,6 +400,9 @@ def report_md(result: dict[str, Any]) -> str:
                 f"{r['ci'][1]:.2f}] | {' '.join(r['per_seed'])} | {r['seeds_all']} of {len(r['per_seed'])} | "
                 + (f"{r['shared_rate']:.2f} [{r['shared_ci'][0]:.2f}, {r['shared_ci'][1]:.2f}] |" if "shared_rate" in r
                    else "– |"))
+        if means:
+            line += (f" {r['mean_rate']:.2f} [{r['mean_ci'][0]:.2f}, {r['mean_ci'][1]:.2f}] |" if "mean_rate" in r
+                     else " – |")
         if brains:
             line += (f" {r['brains_rate']:.2f} [{r['brains_ci'][0]:.2f}, {r['brains_ci'][1]:.2f}] |"
                      if "brains_rate" in r else " – |")

@@ -59,6 +59,10 @@ def test_a_seed_is_consistent_and_its_postures_replay():
         for b, r in res["best"][a].items():
             assert 0 <= r["held_out"] <= r["n_held_out"] == 2 and 0 <= r["search"] <= r["n_search"] == 2
             assert r["found"] == (r["x"] is not None)
+    for a, row in res["mean_hits"].items():  # the hits' mean is judged for every move the survey made
+        assert {b: r["hits"] for b, r in row.items()} == {b: n for b, n in res["survey"][a].items()
+                                                           if n and b in reach.TARGETS and b != a}
+        assert all(0 <= r["held_out"] <= r["n_held_out"] == 2 for r in row.values())
     # The shared posture of "left" was searched on the starts of both, and judged on each.
     assert set(res["shared"]["left"]["n_held_out"]) == {"back", "right"}
 
