@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from brain.hypersom import NORMS, HyperSOM, search_radius
+from brain.hypersom import NODE_XS, NORMS, HyperSOM, search_radius
 from brain.metrics import M_PRIME, failure_histogram, failure_probability
 from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
@@ -59,6 +59,10 @@ class AgentConfig:
     # node's posture and mass only on moves that arrived from another state, so x_B learns to
     # bring the body into B, not to keep it there; a move that stayed still decays a failed goal.
     train_on: str = "all"
+    # L13 (beyond the thesis; docs/sim.md: a mean of postures that each made a move mostly does not
+    # make it): "last" sets the datapoint's node to the datapoint's posture itself, where eq 2.17
+    # takes the mass-weighted mean; masses, and generalisation to the other nodes, are unchanged.
+    node_x: str = "mean"
     # L9 (section 6.2.7): of every freeze_every learning steps, the last freeze_for leave the
     # hyperSOM (masses and direct coordinates, edges too) as it is; the planner still learns.
     freeze_every: int = 0
@@ -99,6 +103,7 @@ class AgentConfig:
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
             ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
             ("train_on", self.train_on in TRAIN_ONS, f"one of {TRAIN_ONS}"),
+            ("node_x", self.node_x in NODE_XS, f"one of {NODE_XS}"),
             ("freeze_every", _count(self.freeze_every), "an integer >= 0"),
             ("freeze_for", _count(self.freeze_for), "an integer >= 0"),
             ("rehearse_every", _count(self.rehearse_every), "an integer >= 0"),
@@ -237,7 +242,7 @@ class Agent:
         self.space = space or make_space(cfg.grid, cfg.ra)
         self.som = HyperSOM(self.space, cfg.dim_x, lam=cfg.lam, xi=cfg.xi,
                             generalize=cfg.generalize, gen_norm=cfg.gen_norm,
-                            sa_mass=cfg.sa_mass, decay_start=cfg.decay_start)
+                            sa_mass=cfg.sa_mass, decay_start=cfg.decay_start, node_x=cfg.node_x)
         self.planner = Planner(self.space, chooser=cfg.chooser, gamma=cfg.gamma, max_ts=cfg.max_ts,
                                max_tsa=cfg.max_tsa, transition_model=cfg.transition_model,
                                vi_tol=cfg.vi_tol, vi_max_sweeps=cfg.vi_max_sweeps,

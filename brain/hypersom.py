@@ -14,6 +14,7 @@ import numpy as np
 from brain.states import StateSpace
 
 NORMS = ("euclidean", "max", "l1")
+NODE_XS = ("mean", "last")  # how a node takes its own datapoint: eq 2.17, or L13
 
 
 def search_radius(m: float, widen: float = 1.0) -> float:
@@ -28,7 +29,7 @@ class HyperSOM:
 
     def __init__(self, space: StateSpace, dim_x: int, lam: float = 0.8, xi: float = math.log(100),
                  generalize: bool = True, gen_norm: str = "euclidean", clip_approx: bool = True,
-                 sa_mass: bool = False, decay_start: bool = False) -> None:
+                 sa_mass: bool = False, decay_start: bool = False, node_x: str = "mean") -> None:
         if int(dim_x) != dim_x or dim_x < 1:
             raise ValueError(f"dim_x must be an integer >= 1, got {dim_x}")
         if not 0.0 <= lam <= 1.0:
@@ -39,6 +40,9 @@ class HyperSOM:
             raise ValueError(f"gen_norm must be one of {NORMS}, got {gen_norm!r}")
         self.space, self.dim_x, self.lam, self.xi = space, int(dim_x), float(lam), float(xi)
         self.generalize, self.gen_norm, self.clip_approx = bool(generalize), gen_norm, bool(clip_approx)
+        if node_x not in NODE_XS:
+            raise ValueError(f"node_x must be one of {NODE_XS}, got {node_x!r}")
+        self.node_x = node_x  # L13: "last" keeps the datapoint's own posture at its node
         self.frozen = False
         self.x = np.zeros((space.n, self.dim_x))  # eq 3.7
         self.m = np.zeros(space.n)
@@ -83,6 +87,8 @@ class HyperSOM:
         w = np.divide(ms, total, out=np.zeros_like(ms), where=total > 0)
         self.x += w[:, None] * (xs - self.x)
         self.m = total
+        if self.node_x == "last":
+            self.x[i_c] = x  # L13: the node holds the posture itself, not a mean with the old one
 
     def _update_sa(self, x: np.ndarray, m_prime: float, i_c: int, i_g: int | None, i_p: int | None) -> None:
         """Per-state-action mass (section 7.2, second bullet; docs/algorithm.md L2).
@@ -126,7 +132,9 @@ class HyperSOM:
     def _merge(self, i: int, x: np.ndarray, m_prime: float) -> None:
         """Eq 2.17: x_i <- (m_i x_i + m' x') / (m_i + m'), m_i <- m_i + m'."""
         total = self.m[i] + m_prime
-        if total > 0:
+        if self.node_x == "last":
+            self.x[i] = x  # L13
+        elif total > 0:
             self.x[i] = (self.m[i] * self.x[i] + m_prime * x) / total
         self.m[i] = total
 

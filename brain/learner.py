@@ -16,7 +16,7 @@ if TYPE_CHECKING:
 # thesis's own experiments (Experiment 2 varies the chooser), so only their extensions count.
 THESIS: dict[str, Any] = {
     "edge_postures": False, "edge_threshold": 1.0, "edge_use": "both", "sa_mass": False, "decay_start": False,
-    "ts_init": "once", "fail_value": "none", "train_x": "present", "train_on": "all", "freeze_every": 0, "freeze_for": 0,
+    "ts_init": "once", "fail_value": "none", "train_x": "present", "train_on": "all", "node_x": "mean", "freeze_every": 0, "freeze_for": 0,
     "radius_scale": 1.0, "rehearse_every": 0, "rehearse_for": 0,
     "goto_widen": False, "goto_retry": False,
 }

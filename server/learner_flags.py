@@ -10,6 +10,7 @@ import math
 from typing import Any
 
 from brain.agent import EDGE_USES, TRAIN_ONS, TRAIN_XS
+from brain.hypersom import NODE_XS
 from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
@@ -70,6 +71,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--train-on", choices=list(TRAIN_ONS), default=None,
                    help="L12: the hyperSOM trains on every move ('all', the thesis) or only on moves that "
                         "arrived from another state ('arrivals')")
+    g.add_argument("--node-x", choices=list(NODE_XS), default=None,
+                   help="L13: a node takes its datapoint as the mass-weighted mean ('mean', eq 2.17, the thesis) "
+                        "or as the posture itself ('last')")
     g.add_argument("--freeze-every", type=_count, default=None, metavar="N",
                    help="L9: a period of N learning steps whose last --freeze-for steps leave the hyperSOM "
                         "frozen while the planner learns (default 0, off)")

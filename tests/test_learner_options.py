@@ -371,6 +371,35 @@ def test_arrivals_is_checked_and_refused_with_state_action_mass_and_checkpoints_
     assert conv.config.train_on == "arrivals" and np.array_equal(conv.som.x, thesis.som.x)
 
 
+# -- L13: a node keeps its datapoint's posture itself ------------------------------------------
+@pytest.mark.parametrize("generalize", [True, False])
+def test_last_sets_the_node_to_the_datapoint_and_leaves_masses_and_other_nodes_as_the_mean(generalize):
+    sp = make_space("5x5", 1)
+    mean, last = HyperSOM(sp, 3, generalize=generalize), HyperSOM(sp, 3, generalize=generalize, node_x="last")
+    data = [(np.full(3, 0.4), 12), (np.array([-0.2, 0.5, 0.1]), 12), (np.array([0.3, -0.6, 0.2]), 13)]
+    for x, s in data:
+        m_prime = 0.5
+        mean.update(x, m_prime, s, None)
+        last.update(x, m_prime, s, None)
+        assert np.array_equal(last.x[s], x)  # the node holds the posture that was sent there
+    assert np.array_equal(last.m, mean.m)
+    assert not np.array_equal(last.x[12], mean.x[12])  # eq 2.17 averaged the two postures of node 12
+    others = [i for i in range(sp.n) if i not in (12, 13)]
+    if not generalize:
+        assert np.array_equal(last.x[others], mean.x[others])
+    with pytest.raises(ValueError, match="node_x must be one of"):
+        AgentConfig(node_x="median")
+
+
+def test_last_runs_in_an_agent_and_checkpoints_continue_it():
+    a = Agent(AgentConfig(dim_x=4, train_on="arrivals", train_x="goal", node_x="last"))
+    run(a, steps=120, goto_at=1000)
+    assert a.config.learner == "custom" and a.som.node_x == "last"
+    header, arrays = a.to_state()
+    b = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    same_runs(a, b, steps=60)
+
+
 # -- checkpoints: the learner is recorded, converted or refused ------------------------------
 def test_every_option_on_saves_and_continues_bit_identically():
     a = Agent(AgentConfig(dim_x=4, **ALL_ON))
