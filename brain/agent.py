@@ -56,8 +56,9 @@ class AgentConfig:
     fail_value: str = "none"  # L6: "none" (C3) or "stay" (a failure keeps gamma V(s_i))
     train_x: str = "present"  # L8: the datapoint's x is the posture read after the rest (thesis) or the "goal" sent
     # L12 (beyond the thesis; docs/sim.md, "What one posture move can do"): "arrivals" trains a
-    # node's posture and mass only on moves that arrived from another state, so x_B learns to
-    # bring the body into B, not to keep it there; a move that stayed still decays a failed goal.
+    # node's posture and mass only on moves that arrived from another state, meant to make x_B a
+    # posture that brings the body into B (measured: alone it did not; docs/algorithm.md, L12);
+    # a move that stayed still decays a failed goal.
     train_on: str = "all"
     # L13 (beyond the thesis; docs/sim.md: a mean of postures that each made a move mostly does not
     # make it): "last" sets the datapoint's node to the datapoint's posture itself, where eq 2.17
