@@ -259,14 +259,19 @@ def reach_seed(seed: int, cfg: ReachConfig, brains: list[dict[str, list[float]]]
 # ----------------------------------------------------------------------------- the learner's own moves
 def learner_moves(dirs: list[Path]) -> dict[str, Any]:
     """Ground-truth transitions of training runs: {A: {B: count}} over every move from A."""
-    runs = sorted({p.parent for d in dirs for p in ([d / "metrics.jsonl"] if (d / "metrics.jsonl").is_file()
-                                                     else d.rglob("metrics.jsonl"))})
+    # os.walk skips what it cannot read, and what vanishes while it walks (another program's
+    # temporary directories under a shared parent), where Path.rglob would raise.
+    runs = sorted({Path(root) for d in dirs for root, _, files in os.walk(d) if "metrics.jsonl" in files})
     if not runs:
         raise CliError(f"--learner-runs: no metrics.jsonl under {', '.join(map(str, dirs))}")
     counts: dict[str, dict[str, int]] = {}
     for run in runs:
         prev = None
-        with open(run / "metrics.jsonl", encoding="utf-8") as f:
+        try:
+            f = open(run / "metrics.jsonl", encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"--learner-runs: cannot read {run / 'metrics.jsonl'}: {exc.strerror}") from None
+        with f:
             for line in f:
                 try:
                     p = json.loads(line).get("posture")
