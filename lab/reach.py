@@ -310,6 +310,11 @@ def brain_postures(paths: list[Path]) -> list[dict[str, Any]]:
 
 
 # ----------------------------------------------------------------------------- summary
+def _pooled(name: str, k: int, n: int) -> dict[str, Any]:
+    """k successes of n pooled over seeds, as a row's {name}_held_out, n_{name}, {name}_rate, {name}_ci."""
+    return {f"{name}_held_out": k, f"n_{name}": n, f"{name}_rate": k / n if n else 0.0, f"{name}_ci": list(wilson(k, n))}
+
+
 def summarize(seeds: list[dict[str, Any]], learner: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """One row per transition A -> B: survey share, best posture's held-out success (pooled over
     seeds, with a Wilson interval), per-seed held-out results; the learner's rate if given."""
@@ -331,23 +336,28 @@ def summarize(seeds: list[dict[str, Any]], learner: dict[str, Any] | None = None
                "seeds_all": sum(r["found"] and r["held_out"] == r["n_held_out"] for r in best)}
         shared = [s["shared"][b] for s in seeds if b in s.get("shared", {}) and a in s["shared"][b]["n_held_out"]]
         if shared:
-            ks, ns = sum(r["held_out"][a] for r in shared), sum(r["n_held_out"][a] for r in shared)
-            row.update(shared_held_out=ks, n_shared=ns, shared_rate=ks / ns if ns else 0.0, shared_ci=list(wilson(ks, ns)))
+            row.update(_pooled("shared", sum(r["held_out"][a] for r in shared), sum(r["n_held_out"][a] for r in shared)))
         means = [s["mean_hits"][a][b] for s in seeds if b in s.get("mean_hits", {}).get(a, {})]
         if means:
-            km, nm = sum(r["held_out"] for r in means), sum(r["n_held_out"] for r in means)
-            row.update(mean_held_out=km, n_mean=nm, mean_rate=km / nm, mean_ci=list(wilson(km, nm)))
-        judged = [s["brains"] for s in seeds if s.get("brains")]
+            row.update(_pooled("mean", sum(r["held_out"] for r in means), sum(r["n_held_out"] for r in means)))
+        judged = [s for s in seeds if s.get("brains")]
         if judged:
-            kb = sum(br[a][b] for bs in judged for br in bs)
-            nb = sum(s["best"][a][b]["n_held_out"] * len(s["brains"]) for s in seeds if s.get("brains"))
-            row.update(brains_held_out=kb, n_brains=nb, brains_rate=kb / nb if nb else 0.0,
-                       brains_ci=list(wilson(kb, nb)))
+            row.update(_pooled("brains", sum(br[a][b] for s in judged for br in s["brains"]),
+                               sum(s["best"][a][b]["n_held_out"] * len(s["brains"]) for s in judged)))
         if learner is not None:
             moves = learner["moves"].get(a, {})
             row["learner_moves"], row["learner_from"] = int(moves.get(b, 0)), int(sum(moves.values()))
         rows.append(row)
     return rows
+
+
+def _interval(rate: float, ci: list[float]) -> str:
+    return f"{rate:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
+def _column(row: dict[str, Any], name: str) -> str:
+    """A ``_pooled`` column of a row, or a dash where the row has none."""
+    return _interval(row[f"{name}_rate"], row[f"{name}_ci"]) if f"{name}_rate" in row else "–"
 
 
 def _pct(v: float) -> str:
@@ -401,16 +411,12 @@ def report_md(result: dict[str, Any]) -> str:
     lines += ["", head, sep]
     for r in rows:
         line = (f"| {r['from']} → {r['to']} | {'yes' if r['test'] else ''} | {_pct(r['survey_share'])} "
-                f"({r['survey_hits']:,}/{r['surveyed']:,}) | {r['held_out_rate']:.2f} [{r['ci'][0]:.2f}, "
-                f"{r['ci'][1]:.2f}] | {' '.join(r['per_seed'])} | {r['seeds_all']} of {len(r['per_seed'])} | "
-                + (f"{r['shared_rate']:.2f} [{r['shared_ci'][0]:.2f}, {r['shared_ci'][1]:.2f}] |" if "shared_rate" in r
-                   else "– |"))
+                f"({r['survey_hits']:,}/{r['surveyed']:,}) | {_interval(r['held_out_rate'], r['ci'])} | "
+                f"{' '.join(r['per_seed'])} | {r['seeds_all']} of {len(r['per_seed'])} | {_column(r, 'shared')} |")
         if means:
-            line += (f" {r['mean_rate']:.2f} [{r['mean_ci'][0]:.2f}, {r['mean_ci'][1]:.2f}] |" if "mean_rate" in r
-                     else " – |")
+            line += f" {_column(r, 'mean')} |"
         if brains:
-            line += (f" {r['brains_rate']:.2f} [{r['brains_ci'][0]:.2f}, {r['brains_ci'][1]:.2f}] |"
-                     if "brains_rate" in r else " – |")
+            line += f" {_column(r, 'brains')} |"
         if learner:
             share = r["learner_moves"] / r["learner_from"] if r["learner_from"] else 0.0
             line += f" {_pct(share)} ({r['learner_moves']:,}/{r['learner_from']:,}) |"
