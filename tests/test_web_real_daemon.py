@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from tests.test_web_support import (  # noqa: F401  (browser is a fixture)
     BROWSER_MARKS,
@@ -36,10 +37,17 @@ def test_real_daemon_drives_maps_and_charts(page, real):
     it0 = int(fig.get_attribute("data-iteration"))
     page.wait_for_function(
         "n => Number(document.querySelector('#map-vs').dataset.iteration) >= n", arg=it0 + 5, timeout=15000)
-    # The charts were filled from /api/metrics and the socket without a gap.
-    first, last, points = page.evaluate(
-        "() => { const d = document.querySelector('#chart-kl').dataset; return [+d.first, +d.last, +d.points]; }")
-    assert first == 1 and points == last - first + 1
+    # The charts are filled from /api/metrics and the socket without a gap. The daemon commits
+    # its log in batches, so under load the page's catch-up may still be retrying here (it looks
+    # again every second): wait for it rather than read the chart at one instant.
+    chart = "() => { const d = document.querySelector('#chart-kl').dataset; return [+d.first, +d.last, +d.points]; }"
+    try:
+        page.wait_for_function(
+            f"() => {{ const [f, l, n] = ({chart})(); return f === 1 && n === l - f + 1; }}", timeout=15000)
+    except PlaywrightTimeout:
+        pass  # the assertion below says what the chart held
+    first, last, points = page.evaluate(chart)
+    assert first == 1 and points == last - first + 1, (first, last, points)
     assert page.locator("#st-learner").inner_text() == "thesis"  # /api/config's learner, nothing changed
     # The skills table is the daemon's /api/skills: five rows of the thesis's table, its percentages.
     page.wait_for_function("document.querySelectorAll('#skills tbody tr').length === 5", timeout=8000)
