@@ -15,6 +15,7 @@ from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
 
 EDGE_USES = ("both", "goto")
+EDGE_XS = ("mean", "sent")  # how an edge takes an arrival's posture: eq 2.17's mean, or L14
 TRAIN_XS = ("present", "goal")
 TRAIN_ONS = ("all", "arrivals")
 FORMAT = "curiosom-brain"
@@ -50,6 +51,11 @@ class AgentConfig:
     edge_postures: bool = False  # L1: a direct coordinate per state-action, two-step execution
     edge_threshold: float = 1.0  # L1: edge mass needed before its posture replaces the node's
     edge_use: str = "both"  # L1: "both" (learning and go-to) or "goto" (go-to only: learning is the thesis's)
+    # L14 (beyond the thesis; docs/sim.md, "What one posture move can do": one posture that made a
+    # move makes it again far more often than the mean of several): "sent" makes an edge hold the
+    # last posture *sent* that made its move (whatever train_x says the nodes learn), where "mean"
+    # keeps L1's mass-weighted mean of the arrivals' datapoints. Masses are L1's either way.
+    edge_x: str = "mean"
     sa_mass: bool = False  # L2: a node's mass is the sum of its incoming state-actions' masses
     decay_start: bool = False  # L3: a failed transition decays the start node too
     ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
@@ -100,6 +106,7 @@ class AgentConfig:
             ("goto_min_p", 0.0 <= self.goto_min_p <= 1.0, "in [0, 1]"),
             ("edge_threshold", math.isfinite(self.edge_threshold) and self.edge_threshold >= 0, "finite and >= 0"),
             ("edge_use", self.edge_use in EDGE_USES, f"one of {EDGE_USES}"),
+            ("edge_x", self.edge_x in EDGE_XS, f"one of {EDGE_XS}"),
             ("ts_init", self.ts_init in TS_INITS, f"one of {TS_INITS}"),
             ("fail_value", self.fail_value in FAIL_VALUES, f"one of {FAIL_VALUES}"),
             ("train_x", self.train_x in TRAIN_XS, f"one of {TRAIN_XS}"),
@@ -121,6 +128,8 @@ class AgentConfig:
                              "incoming state-actions itself)")
         if self.edge_use != "both" and not self.edge_postures:
             raise ValueError(f"edge_use={self.edge_use!r} needs edge_postures=True (it says where edge postures are used)")
+        if self.edge_x != "mean" and not self.edge_postures:
+            raise ValueError(f"edge_x={self.edge_x!r} needs edge_postures=True (it says what an edge posture holds)")
         if self.fail_value == "stay" and self.transition_model == "full":
             raise ValueError("fail_value='stay' needs transition_model='success' "
                              "(the full model already values where failures lead)")
@@ -171,8 +180,9 @@ class EdgePostures:
     its mass reaches ``threshold``; until then the node posture (GetTarget on x_g) is used.
     """
 
-    def __init__(self, space: StateSpace, dim_x: int, lam: float, threshold: float) -> None:
+    def __init__(self, space: StateSpace, dim_x: int, lam: float, threshold: float, keep: str = "mean") -> None:
         self.space, self.lam, self.threshold = space, float(lam), float(threshold)
+        self.keep = keep  # L14: "sent" holds the arrival's posture itself (the agent passes the one sent)
         self.x = np.zeros((space.m, dim_x))
         self.m = np.zeros(space.m)
 
@@ -184,7 +194,9 @@ class EdgePostures:
             self.m[e] *= self.lam
             return
         total = self.m[e] + m_prime
-        if total > 0:
+        if self.keep == "sent":
+            self.x[e] = x  # L14: the posture that made the move, not a mean with the ones before it
+        elif total > 0:
             self.x[e] = (self.m[e] * self.x[e] + m_prime * x) / total
         self.m[e] = total
 
@@ -248,7 +260,8 @@ class Agent:
                                max_tsa=cfg.max_tsa, transition_model=cfg.transition_model,
                                vi_tol=cfg.vi_tol, vi_max_sweeps=cfg.vi_max_sweeps,
                                ts_init=cfg.ts_init, fail_value=cfg.fail_value)
-        self.edges = EdgePostures(self.space, cfg.dim_x, cfg.lam, cfg.edge_threshold) if cfg.edge_postures else None
+        self.edges = (EdgePostures(self.space, cfg.dim_x, cfg.lam, cfg.edge_threshold, cfg.edge_x)
+                      if cfg.edge_postures else None)
         # What the pending move is (L1 only): "node" (GetTarget around x_g), "edge" (around
         # x_{i->g}) or "settle" (the second step, to x_i itself).
         self.pending_kind = "node"
@@ -257,7 +270,7 @@ class Agent:
         self.iteration = 0
         self.visits = np.zeros(self.space.n, dtype=np.int64)
         self.pending: tuple[int, int, str] | None = None  # (s_p, s_g, mode of that attempt)
-        self.pending_x: np.ndarray | None = None  # L8: the posture that attempt sent
+        self.pending_x: np.ndarray | None = None  # L8, L14: the posture that attempt sent
         self.goto_state: dict[str, Any] | None = None
         self._goto_q: np.ndarray | None = None
         self.last: dict[str, float] = {"reward_s": 0.0, "reward_sa": 0.0, "reward": 0.0}
@@ -267,8 +280,9 @@ class Agent:
     # -- the loop of section 3.2.6 ------------------------------------------------------------
     def step(self, x: np.ndarray, g: np.ndarray) -> StepResult:
         x = self._check_x(x)
-        if self.pending_x is not None and self.pending is not None:
-            x = self.pending_x  # L8: learn the posture that was sent, not the one read back
+        sent = self.pending_x if self.pending is not None else None
+        if sent is not None and self.config.train_x == "goal":
+            x = sent  # L8: learn the posture that was sent, not the one read back
         s_c, m_prime = self.space.state_of(g)  # 3. conclude the current state (eq 2.11, 2.16)
         prev = goal = None
         success: bool | None = None
@@ -306,7 +320,8 @@ class Agent:
             self.visits[s_c] += 1
             if prev is not None:
                 if self.edges is not None and train:
-                    self.edges.record(prev, goal, s_c, x, m_prime)
+                    x_edge = sent if sent is not None and self.config.edge_x == "sent" else x
+                    self.edges.record(prev, goal, s_c, x_edge, m_prime)
                 change = self._rho(goal) - rho_before if self.config.chooser == "mass" else None
                 r = self.planner.observe(prev, goal, s_c, change)  # 4. train the RL on s_p -> s_g ended in s_c
                 rewards = {k: r[k] for k in ("reward_s", "reward_sa", "reward")}
@@ -333,7 +348,7 @@ class Agent:
             next_goal = self.planner.choose(s_c, self.rng, q=q)  # 6. ask the RL for the next goal
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
-        if self.config.train_x == "goal":
+        if self.config.train_x == "goal" or self.config.edge_x == "sent":
             self.pending_x = np.array(x_t, dtype=float)
         return StepResult(self.iteration, s_c, m_prime, prev, goal, success, next_goal, x_t,
                           rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info,
@@ -556,7 +571,7 @@ class Agent:
         agent.pending = tuple(header["pending"]) if header["pending"] is not None else None  # type: ignore[assignment]
         # L8: a checkpoint of another learner (or one between attempts) has no sent posture;
         # its next step then learns the posture read back, as the thesis does.
-        if cfg.train_x == "goal" and agent.pending is not None and "pending_x" in arrays:
+        if (cfg.train_x == "goal" or cfg.edge_x == "sent") and agent.pending is not None and "pending_x" in arrays:
             agent.pending_x = agent._check_x(arrays["pending_x"])
         agent.goto_state = header["goto"]
         agent._goto_q = np.array(arrays["goto.q"]) if "goto.q" in arrays else None

@@ -9,7 +9,7 @@ import argparse
 import math
 from typing import Any
 
-from brain.agent import EDGE_USES, TRAIN_ONS, TRAIN_XS
+from brain.agent import EDGE_USES, EDGE_XS, TRAIN_ONS, TRAIN_XS
 from brain.hypersom import NODE_XS
 from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
@@ -59,6 +59,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="L1: edge mass before its posture is used (default 1.0)")
     g.add_argument("--edge-use", choices=list(EDGE_USES), default=None,
                    help="L1: where edge postures are used: 'both' (default) or 'goto' (learning stays the thesis's)")
+    g.add_argument("--edge-x", choices=list(EDGE_XS), default=None,
+                   help="L14: an edge holds the mass-weighted mean of its arrivals' postures ('mean', default) "
+                        "or the last posture sent that made its move ('sent'); needs --edge-postures")
     g.add_argument("--sa-mass", action="store_true", default=None, help="L2: per-state-action mass")
     g.add_argument("--decay-start", action="store_true", default=None,
                    help="L3: a failure decays the start node too")

@@ -130,6 +130,55 @@ def test_edge_use_needs_edge_postures():
         AgentConfig(edge_postures=True, edge_use="learn")
 
 
+# -- L14: an edge holds the last posture sent that made its move ------------------------------
+@pytest.mark.parametrize("train_x", ["present", "goal"])
+def test_sent_edge_holds_the_posture_sent_that_arrived_and_masses_are_l1s(train_x):
+    """With edge_x "sent" an arrival sets x_{i->g} to the posture sent itself (whatever the nodes
+    learn), where L1's mean averages it with what the edge held; masses and failures are L1's."""
+    base = dict(grid="5x5", chooser="ac", edge_postures=True, edge_use="goto", edge_threshold=0.5, train_x=train_x)
+    mean, sent = Agent(AgentConfig(**base)), Agent(AgentConfig(**base, edge_x="sent"))
+    rng = np.random.default_rng(3)
+    w = rng.normal(0.0, 0.7, (2, 18))
+    x = np.zeros(18)
+    checked = averaged = 0
+    for _ in range(300):
+        g = sent.space.global_from_sensors(world(x, w, rng))
+        read = np.clip(x + 0.01, -1, 1)  # the posture read back is not the one sent
+        sent_before = sent.pending_x.copy() if sent.pending_x is not None else None
+        r_mean, r_sent = mean.step(read, g), sent.step(read, g)
+        assert r_mean.next_goal == r_sent.next_goal and np.array_equal(r_mean.x_target, r_sent.x_target)
+        if r_sent.success and r_sent.prev_state is not None:
+            e = sent.space.edge(r_sent.prev_state, r_sent.goal)
+            assert np.array_equal(sent.edges.x[e], sent_before)  # the posture sent, not the one read
+            checked += 1
+            averaged += not np.allclose(mean.edges.x[e], sent_before)
+        x = r_sent.x_target
+    assert np.array_equal(mean.edges.m, sent.edges.m)  # the same masses, built and decayed alike
+    assert checked > 20 and averaged > 5  # L1's mean is another posture on some of those arrivals
+    # Learning with edges for go-to only is the thesis learner's (train_x "present"): the same
+    # nodes, bit for bit, whether the edges keep means or the postures sent.
+    assert np.array_equal(mean.som.x, sent.som.x) and np.array_equal(mean.som.m, sent.som.m)
+
+
+def test_sent_edge_needs_edges_and_checkpoints_continue_it():
+    with pytest.raises(ValueError, match="edge_x='sent' needs edge_postures=True"):
+        AgentConfig(edge_x="sent")
+    with pytest.raises(ValueError, match="edge_x must be one of"):
+        AgentConfig(edge_postures=True, edge_x="median")
+    a = Agent(AgentConfig(dim_x=4, edge_postures=True, edge_threshold=0.5, edge_x="sent"))
+    run(a, steps=120, goto_at=1000)
+    assert a.config.learner == "custom" and a.edges.keep == "sent"
+    header, arrays = a.to_state()
+    assert "pending_x" in arrays  # the posture in flight is saved, so the edge it makes is the same
+    b = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    same_runs(a, b, steps=60)
+    thesis = Agent(AgentConfig(dim_x=4))
+    run(thesis, steps=60, goto_at=1000)
+    h, arr = thesis.to_state()
+    conv = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, edge_postures=True, edge_x="sent"))
+    assert conv.config.edge_x == "sent" and not conv.edges.m.any()
+
+
 class _UnitRng:
     """u = 1 and n = (1, ..., 1): GetTarget's offset from x_g is then exactly its radius."""
 
