@@ -73,8 +73,10 @@ def option_sets() -> dict[str, dict[str, object]]:
     from brain.learner import PRESETS
     from lab.bench import ALL_OPTIONS
 
-    # The file predates L11 (rehearsal), which bench's set now has too; L11's own tests pin it.
-    before_l11 = {k: v for k, v in ALL_OPTIONS.items() if k not in ("rehearse_every", "rehearse_for")}
+    # The file predates L11 (rehearsal), L13 and L14, which bench's set now has too; their own
+    # tests pin them.
+    later = ("rehearse_every", "rehearse_for", "node_x", "edge_x")
+    before_l11 = {k: v for k, v in ALL_OPTIONS.items() if k not in later}
     return {"all-options": before_l11, "extended": dict(PRESETS["extended"]),
             "stay": dict(fail_value="stay"), "full": dict(transition_model="full")}
 
