@@ -399,7 +399,19 @@ def summarize(records: list[dict[str, Any]], names: list[str]) -> dict[str, dict
         if rs and all(b is not None for b in beliefs):  # records written before the belief was kept have none
             out[name]["believed"] = sum(beliefs)
             out[name]["failed_believed"] = sum(1 for r, b in zip(rs, beliefs) if b and not r["success"])
+        passed = [left_goal(r) for r in rs]
+        if rs and all(v is not None for v in passed):  # a roll, or a record without postures: no claim
+            out[name]["failed_left_goal"] = sum(passed)
     return out
+
+
+def left_goal(r: dict[str, Any]) -> bool | None:
+    """Did a go-to that failed pass through its goal posture (by ground truth, after a move) and
+    end elsewhere? None where the record cannot say: a roll (its legs have their own goals) or a
+    record without the postures seen."""
+    if "legs" in r or "postures" not in r or "to" not in r:
+        return None
+    return bool(not r["success"] and r["to"] in r["postures"][1:])
 
 
 def _believed(r: dict[str, Any]) -> bool | None:

@@ -85,9 +85,30 @@ def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[Set
                 continue
             if "postures" not in res and (p.parent / METRICS_NAME).is_file():
                 res["postures"] = posture_time(p.parent / METRICS_NAME)
+            left_goal_from_records(res, p.parent)
             (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
         settings.append(sd)
     return spec, settings
+
+
+def left_goal_from_records(res: dict[str, Any], cell_dir: Path) -> None:
+    """A cell evaluated before its summary counted the failures that passed through the goal
+    (``lab.evaluate.left_goal``) gets the count from its own eval-P.json records, where kept."""
+    from lab.evaluate import left_goal
+
+    for point, ev in (res.get("evals") or {}).items():
+        dirs = ev.get("directions") or {}
+        path = cell_dir / f"eval-{point}.json"
+        if all("failed_left_goal" in d for d in dirs.values()) or not path.is_file():
+            continue
+        try:
+            records = json.loads(path.read_text())
+        except ValueError:
+            continue  # a damaged file says nothing; the report goes on without the count
+        for name, d in dirs.items():
+            got = [left_goal(r) for r in records if isinstance(r, dict) and r.get("direction") == name]
+            if got and len(got) == d.get("trials") and all(v is not None for v in got):
+                d["failed_left_goal"] = sum(got)
 
 
 def posture_time(metrics: Path) -> dict[str, Any] | None:
@@ -644,6 +665,41 @@ def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list
                         "failures not believed", "per direction (failed believed / not)"], rows), ""]
 
 
+def left_goal_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Failed go-tos split by whether the body passed through the goal posture on the way."""
+    rows = []
+    for sd in (s for s in settings if s.is_train and s.cells):
+        p = sd.spec["eval_at"][-1]
+        per: dict[str, dict[str, int]] = {}
+        for c in sd.cells:
+            for name, d in ((c.get("evals") or {}).get(str(p), {}).get("directions") or {}).items():
+                if "failed_left_goal" not in d:
+                    continue
+                t = per.setdefault(name, {"trials": 0, "successes": 0, "failed_left_goal": 0})
+                for k in t:
+                    t[k] += d[k]
+        if not per:
+            continue
+        tot = {k: sum(v[k] for v in per.values()) for k in ("trials", "successes", "failed_left_goal")}
+        results.setdefault(sd.name, {})["left_goal"] = {"point": p, "directions": per, "total": tot}
+        fails = tot["trials"] - tot["successes"]
+        left = tot["failed_left_goal"]
+        detail = ", ".join(f"{name} {v['failed_left_goal']}/{v['trials'] - v['successes'] - v['failed_left_goal']}"
+                           for name, v in per.items() if v["trials"] > v["successes"])
+        share = (lambda k: f"{k} ({100 * k / fails:.0f} %)" if fails else "–")
+        rows.append([sd.name, str(tot["trials"]), str(fails), share(left), share(fails - left), detail])
+    if not rows:
+        return []
+    return ["## Why go-to fails: did the body get there and leave", "",
+            "At the last evaluation point, summed over seeds and trials, the failed go-tos of the one-way tests "
+            "(not the rolls) by the simulator's ground truth after each move: *got there and left* means the body "
+            "was in the goal posture after some move and ended the go-to elsewhere (the brain's target state is "
+            "one tilt cell, and the goal posture may span several, so the go-to went on from a cell of the goal "
+            "posture and lost it); *never got there* means no move brought it into the goal posture.", "",
+            *_md_table(["setting", "trials", "failures", "got there and left", "never got there",
+                        "per direction (left / never)"], rows), ""]
+
+
 def drift_pairs(source: SettingData, cont: SettingData) -> dict[str, Any]:
     """The (seed, direction) pairs at >= DRIFT_HIGH at the source's last point, and those of them
     that fall below DRIFT_LOW at any evaluation point of the continuation (same seed)."""
@@ -948,6 +1004,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += states_section(settings, rows_data, results)
     lines += goto_section(exp_name if one else "", settings, rows_data, results)
     lines += belief_section(settings, results)
+    lines += left_goal_section(settings, results)
     lines += posture_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
     lines += drift_section(settings, results)

@@ -521,6 +521,24 @@ def test_an_evaluate_only_setting_re_evaluates_the_same_brains_and_is_paired(tmp
                     for s in (0, 1)]
         assert tot["successes"] == sum(d["successes"] for dirs in per_cell for d in dirs.values())
     assert "## Why go-to fails" in text and "success when believed" in text
+    # failures split by whether the body got to the goal posture: the one-way tests (7 of the 9
+    # directions; the rolls make no claim), counted from each cell's own records
+    for name, trials in (("ref", 1), ("exact", 2)):
+        lg = results["settings"][name]["left_goal"]["total"]
+        assert lg["trials"] == 2 * 7 * trials
+        recs = [r for s in (0, 1) for r in json.loads((out / f"cells/{name}/seed-{s}/eval-8.json").read_text())
+                if "legs" not in r]
+        assert lg["successes"] == sum(r["success"] for r in recs)
+        assert lg["failed_left_goal"] == sum(not r["success"] and r["to"] in r["postures"][1:] for r in recs)
+    assert "## Why go-to fails: did the body get there and leave" in text
+    # a cell summarised before the count existed gets it from its eval-P.json records
+    cell = out / "cells/ref/seed-0/cell.json"
+    res0 = json.loads(cell.read_text())
+    for d in res0["evals"]["8"]["directions"].values():
+        d.pop("failed_left_goal", None)
+    cell.write_text(json.dumps(res0))
+    again_results = json.loads((write_report([out])[0].parent / "results.json").read_text())
+    assert again_results["settings"]["ref"]["left_goal"] == results["settings"]["ref"]["left_goal"]
     # two experiments compared together: the same setting name is not the same brains
     import shutil
 

@@ -230,3 +230,24 @@ def test_each_go_to_keeps_what_the_brain_believed_before_its_first_move(bioloid_
         assert s["failed_believed"] == sum(b and not r["success"] for r, b in zip(recs, bel))
     old = [{k: v for k, v in r.items() if k not in ("p_reach", "believed")} for r in starts]
     assert "believed" not in ev.summarize(old, ["back->right"])["back->right"]  # records from before: no claim
+
+
+def test_summarize_counts_the_failures_that_got_to_the_goal_posture_and_left_it():
+    """A failed go-to whose body was in the goal posture after some move (ground truth) counts as
+    having left it; one that only started there, or never got there, does not; a roll makes no claim."""
+    base = {"direction": "back->right", "to": "right", "moves": 3}
+    recs = [
+        {**base, "success": True, "postures": ["back", "right", "back", "right"]},
+        {**base, "success": False, "postures": ["back", "right", "back", "back"]},  # got there, left
+        {**base, "success": False, "postures": ["back", "back", "left", "back"]},  # never there
+        {**base, "success": False, "postures": ["back", "back", "right", "other"]},  # got there, left
+    ]
+    s = ev.summarize(recs, ["back->right"])["back->right"]
+    assert s["trials"] == 4 and s["successes"] == 1 and s["failed_left_goal"] == 2
+    assert [ev.left_goal(r) for r in recs] == [False, True, False, True]
+    start_only = {**base, "success": False, "postures": ["right", "back"]}
+    assert ev.left_goal(start_only) is False  # the start is not a move
+    roll = {"direction": "roll cw", "to": "back", "success": False, "legs": [], "postures": ["back"]}
+    assert ev.left_goal(roll) is None and "failed_left_goal" not in ev.summarize([roll], ["roll cw"])["roll cw"]
+    old = [{k: v for k, v in r.items() if k != "postures"} for r in recs]  # records from before: no claim
+    assert "failed_left_goal" not in ev.summarize(old, ["back->right"])["back->right"]
