@@ -626,22 +626,31 @@ def goto_section(exp_name: str, settings: list[SettingData], rows_data: dict[str
     return lines
 
 
+def _last_point_counts(sd: SettingData, field: str) -> tuple[int, dict[str, dict[str, int]], dict[str, int]]:
+    """A setting's per-direction counts at its last point, summed over its cells: trials,
+    successes, ``field`` and what goes with it, over the directions whose summaries have
+    ``field`` (cells evaluated before it was counted have none). (point, per direction, total)."""
+    keys = {"believed": ("believed", "failed_believed")}.get(field, (field,))
+    p = sd.spec["eval_at"][-1]
+    per: dict[str, dict[str, int]] = {}
+    for c in sd.cells:
+        for name, d in ((c.get("evals") or {}).get(str(p), {}).get("directions") or {}).items():
+            if field not in d:
+                continue
+            t = per.setdefault(name, dict.fromkeys(("trials", "successes", *keys), 0))
+            for k in t:
+                t[k] += d[k]
+    tot = {k: sum(v[k] for v in per.values()) for k in ("trials", "successes", *keys)}
+    return p, per, tot
+
+
 def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
     """Go-tos split by what the brain believed when each started (records that keep it)."""
     rows = []
     for sd in (s for s in settings if s.is_train and s.cells):
-        p = sd.spec["eval_at"][-1]
-        per: dict[str, dict[str, int]] = {}
-        for c in sd.cells:
-            for name, d in ((c.get("evals") or {}).get(str(p), {}).get("directions") or {}).items():
-                if "believed" not in d:
-                    continue
-                t = per.setdefault(name, {"trials": 0, "successes": 0, "believed": 0, "failed_believed": 0})
-                for k in t:
-                    t[k] += d[k]
+        p, per, tot = _last_point_counts(sd, "believed")
         if not per:
             continue
-        tot = {k: sum(v[k] for v in per.values()) for k in ("trials", "successes", "believed", "failed_believed")}
         results.setdefault(sd.name, {})["belief"] = {"point": p, "directions": per, "total": tot}
         n, b = tot["trials"], tot["believed"]
         ok_b = b - tot["failed_believed"]
@@ -669,18 +678,9 @@ def left_goal_section(settings: list[SettingData], results: dict[str, Any]) -> l
     """Failed go-tos split by whether the body passed through the goal posture on the way."""
     rows = []
     for sd in (s for s in settings if s.is_train and s.cells):
-        p = sd.spec["eval_at"][-1]
-        per: dict[str, dict[str, int]] = {}
-        for c in sd.cells:
-            for name, d in ((c.get("evals") or {}).get(str(p), {}).get("directions") or {}).items():
-                if "failed_left_goal" not in d:
-                    continue
-                t = per.setdefault(name, {"trials": 0, "successes": 0, "failed_left_goal": 0})
-                for k in t:
-                    t[k] += d[k]
+        p, per, tot = _last_point_counts(sd, "failed_left_goal")
         if not per:
             continue
-        tot = {k: sum(v[k] for v in per.values()) for k in ("trials", "successes", "failed_left_goal")}
         results.setdefault(sd.name, {})["left_goal"] = {"point": p, "directions": per, "total": tot}
         fails = tot["trials"] - tot["successes"]
         left = tot["failed_left_goal"]
