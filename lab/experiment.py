@@ -1049,6 +1049,15 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from lab.report import write_report
 
+    if args.decisions is not None:
+        if args.summary is not None or args.pool or args.out is not None or args.report_dirs is not None:
+            raise CliError("--decisions reads results.json files and writes one table: give it no other mode")
+        from lab.ledger import ledger_markdown
+
+        text = ledger_markdown(args.dirs)  # reads every DIR before anything is written
+        args.decisions.write_text(text)
+        print(args.decisions)
+        return 0
     for d in args.dirs:
         if not (d / SPEC_NAME).is_file():
             raise CliError(f"{d} holds no experiment ({SPEC_NAME} missing)")
@@ -1117,6 +1126,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the DIRs are runs of one experiment on disjoint seed sets: one report over all their seeds")
     r.add_argument("--bench", type=Path, default=None, metavar="JSON",
                    help="with --summary: a `curiosom bench experiment --json` output to include")
+    r.add_argument("--decisions", type=Path, default=None, metavar="FILE",
+                   help="write one table of every [[decision]] rule in the DIRs' results.json (published "
+                        "copies will do): judged on the seeds it names, checked on the others")
     r.set_defaults(func=cmd_report)
 
 
