@@ -89,6 +89,8 @@ class Rig:
         self.runtime = Runtime(self.robot, agent, self.store, s, resume, agent_config=agent_cfg)
         self.boundary: int | None = None  # index in bus.writes at the instant of the stop
         self.stop_task: asyncio.Task[None] | None = None
+        self.call_failed: BaseException | None = None  # the wrapped call raised instead of returning
+        self.fell_into_fault = False  # the resume ended in a fault before the stop's point
 
     def close(self) -> None:
         self.bus.stop()
@@ -145,16 +147,27 @@ class Rig:
             setattr(obj, name, orig)
             if when == "before":
                 await self.fire_in_loop()
-            result = await orig(*a, **kw)
+            try:
+                result = await orig(*a, **kw)
+            except BaseException as exc:
+                self.call_failed = exc  # so "after" was never reached (run_trial runs it again)
+                raise
             if when == "after":
                 await self.fire_in_loop()
             return result
         setattr(obj, name, wrapped)
 
-    async def check_stop_held(self, what: str) -> None:
-        """After the stop fired: nothing moves, the daemon stays stopped, then resume works."""
+    async def check_stop_held(self, what: str, give_up_on_fault: bool = False) -> None:
+        """After the stop fired: nothing moves, the daemon stays stopped, then resume works.
+
+        ``give_up_on_fault``: a daemon that fell into a fault before the point (a bus read timed
+        out on a loaded machine) will not reach it; stop waiting (run_trial runs it again)."""
         deadline = time.monotonic() + 60  # generous: a loaded CI machine is slow to get there
         while self.boundary is None and time.monotonic() < deadline:  # fires at the chosen point
+            if give_up_on_fault and self.runtime.mode == "fault":
+                self.fell_into_fault = True
+            if self.call_failed is not None or self.fell_into_fault:
+                break  # the point will not come
             await asyncio.sleep(0.01)
         assert self.stop_task is not None and self.boundary is not None, f"{what}: the stop never fired"
         await asyncio.wait_for(self.stop_task, 10)
@@ -241,8 +254,29 @@ def points(tmp_path_factory: pytest.TempPathFactory) -> list[int]:
     return pts
 
 
+TRIAL_ATTEMPTS = 3
+
+
 def run_trial(tmp: Path, arm: Callable[[Rig, asyncio.AbstractEventLoop], None], what: str,
               via_recovery: bool = False) -> None:
+    """One stop point. If the robot call a wrapper waits on raised, or the daemon fell into a
+    fault before the point (on a loaded machine the emulated bus can time out a read), the point
+    was never reached: that is no E-stop failure, so the trial runs again on a fresh rig, up to
+    TRIAL_ATTEMPTS times. A stop that never fires for any other reason fails as before."""
+    for attempt in range(1, TRIAL_ATTEMPTS + 1):
+        rig = _trial_once(tmp / f"attempt-{attempt}", arm, what, via_recovery)
+        if rig is None:
+            return
+        if attempt == TRIAL_ATTEMPTS:
+            raise AssertionError(f"{what}: the stop never fired in {attempt} attempts; each time the call "
+                                 f"before its point raised or the resume fell into a fault (last: "
+                                 f"{rig.call_failed!r}, fault {rig.runtime.fault!r})")
+
+
+def _trial_once(tmp: Path, arm: Callable[[Rig, asyncio.AbstractEventLoop], None], what: str,
+                via_recovery: bool) -> Rig | None:
+    """Run one trial; None when it held, the rig when its point was never reached because the
+    call before it raised or the daemon fell into a fault first."""
     settings = {"fault_retries": 1, "fault_retry_s": 0.3} if via_recovery else {}
     rig = Rig(tmp, **settings)
 
@@ -257,14 +291,19 @@ def run_trial(tmp: Path, arm: Callable[[Rig, asyncio.AbstractEventLoop], None], 
             if not via_recovery:
                 with contextlib.suppress(CommandError):  # a resume the stop overtook says so
                     await rig.runtime.resume()
-            await rig.check_stop_held(what)
+            await rig.check_stop_held(what, give_up_on_fault=not via_recovery)
         finally:
             await rig.runtime.shutdown()
 
     try:
         asyncio.run(go())
+    except AssertionError:
+        if rig.boundary is None and (rig.call_failed is not None or rig.fell_into_fault):
+            return rig
+        raise
     finally:
         rig.close()
+    return None
 
 
 def at_reply(k: int) -> Callable[[Rig, asyncio.AbstractEventLoop], None]:

@@ -131,7 +131,9 @@ def test_clicking_a_cell_starts_a_goto(page, daemon):
     p = posts(daemon, "/api/goto")[-1]
     assert p["body"] == {"state": centre}
     assert p["auth"] == f"Bearer {TOKEN}"
-    page.wait_for_function("document.body.dataset.mode === 'goto'", timeout=5000)
+    # The mode comes back by the POST's answer and the socket; a loaded CI machine has taken
+    # more than 5 s to show it (make test under .ci/run), so the wait is longer than elsewhere.
+    page.wait_for_function("document.body.dataset.mode === 'goto'", timeout=15000)
     assert f"state {centre}" in page.locator("#goto-info").inner_text()
     assert page.locator("#btn-cancel-goto").is_visible()
     # A named posture goes the same way.
@@ -140,7 +142,7 @@ def test_clicking_a_cell_starts_a_goto(page, daemon):
     assert wait_until(lambda: posts(daemon, "/api/goto")[-1]["body"] == {"posture": "sitting"})
     page.click("#btn-cancel-goto")
     assert wait_until(lambda: posts(daemon, "/api/goto")[-1]["body"] == {"cancel": True})
-    page.wait_for_function("document.body.dataset.mode === 'learning'", timeout=5000)
+    page.wait_for_function("document.body.dataset.mode === 'learning'", timeout=15000)
     assert page.errors == []
 
 
