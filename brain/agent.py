@@ -141,6 +141,11 @@ class AgentConfig:
                              f"rehearse_every={self.rehearse_every}, rehearse_for={self.rehearse_for}")
 
     @property
+    def keeps_sent(self) -> bool:
+        """Whether the agent keeps the posture each attempt sent: L8 learns it, L14's edges hold it."""
+        return self.train_x == "goal" or self.edge_x == "sent"
+
+    @property
     def learner(self) -> str:
         """Which learner this is: "thesis", "extended", or "custom" (brain.learner)."""
         from brain.learner import learner_name
@@ -348,7 +353,7 @@ class Agent:
             next_goal = self.planner.choose(s_c, self.rng, q=q)  # 6. ask the RL for the next goal
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
-        if self.config.train_x == "goal" or self.config.edge_x == "sent":
+        if self.config.keeps_sent:
             self.pending_x = np.array(x_t, dtype=float)
         return StepResult(self.iteration, s_c, m_prime, prev, goal, success, next_goal, x_t,
                           rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info,
@@ -571,7 +576,7 @@ class Agent:
         agent.pending = tuple(header["pending"]) if header["pending"] is not None else None  # type: ignore[assignment]
         # L8: a checkpoint of another learner (or one between attempts) has no sent posture;
         # its next step then learns the posture read back, as the thesis does.
-        if (cfg.train_x == "goal" or cfg.edge_x == "sent") and agent.pending is not None and "pending_x" in arrays:
+        if cfg.keeps_sent and agent.pending is not None and "pending_x" in arrays:
             agent.pending_x = agent._check_x(arrays["pending_x"])
         agent.goto_state = header["goto"]
         agent._goto_q = np.array(arrays["goto.q"]) if "goto.q" in arrays else None

@@ -62,33 +62,28 @@ def rows_of(path: Path) -> list[dict[str, Any]]:
     the last such rule's p, its latest stage), or left out where the run has no cells of it."""
     data = _load(path)
     cells = data.get("cells") or {}
-    rules = data.get("decisions") or []
-    judged_keys = {(d["a"], d["b"], d["measure"]) for d in rules if d["outcome"] in ("met", "not met")}
-    last_unjudged = {(d["a"], d["b"], d["measure"]): i for i, d in enumerate(rules)
-                     if (d["a"], d["b"], d["measure"]) not in judged_keys}
+    where = path.name if path.is_dir() else path.parent.name
+    by_comparison: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for d in data.get("decisions") or []:
+        by_comparison.setdefault((d["a"], d["b"], d["measure"]), []).append(d)
     out = []
-    for i, d in enumerate(rules):
-        key = (d["a"], d["b"], d["measure"])
-        if key not in judged_keys and last_unjudged[key] != i:
-            continue  # the same comparison again: one row says it
-        row = {"where": path.name if path.is_dir() else path.parent.name, "experiment": data.get("experiment", ""),
-               "a": d["a"], "b": d["b"], "measure": d["measure"], "p_rule": d["p"], "rule_seeds": d["seeds"],
-               "then": d["then"]}
-        held = sorted(set((cells.get(d["a"]) or {}).get("ok", [])) & set((cells.get(d["b"]) or {}).get("ok", [])))
-        if key in judged_keys:
-            if d["outcome"] not in ("met", "not met"):
-                continue  # another stage's rule on the comparison judged here: the judged row says it
-            t = d["test"]
-            row.update(kind="judged", seeds=d["seeds"], mean=t["mean"], p=t["p"], outcome=d["outcome"])
-        else:
-            c = _comparison(data, d["a"], d["b"], d["measure"])
-            if c is None or not held:
-                continue  # the run holds no cells of this comparison (a candidate that did not go on)
-            else:
-                above = c["p"] is not None and c["p"] < d["p"] and c["mean"][0] > c["mean"][1]
-                row.update(kind="checked", seeds=held, mean=c["mean"], p=c["p"],
-                           outcome="above at the rule's p" if above else "not above at the rule's p")
-        out.append(row)
+    for (a, b, measure), rules in by_comparison.items():
+        base = {"where": where, "experiment": data.get("experiment", ""), "a": a, "b": b, "measure": measure}
+        judged = [d for d in rules if d["outcome"] in ("met", "not met")]
+        for d in judged:  # another stage's rule on a comparison judged here adds nothing
+            out.append({**base, "p_rule": d["p"], "rule_seeds": d["seeds"], "then": d["then"], "kind": "judged",
+                        "seeds": d["seeds"], "mean": d["test"]["mean"], "p": d["test"]["p"], "outcome": d["outcome"]})
+        if judged:
+            continue
+        d = rules[-1]  # no rule judged here: check the comparison once, at its latest stage's p
+        held = sorted(set((cells.get(a) or {}).get("ok", [])) & set((cells.get(b) or {}).get("ok", [])))
+        c = _comparison(data, a, b, measure)
+        if c is None or not held:
+            continue  # the run holds no cells of this comparison (a candidate that did not go on)
+        above = c["p"] is not None and c["p"] < d["p"] and c["mean"][0] > c["mean"][1]
+        out.append({**base, "p_rule": d["p"], "rule_seeds": d["seeds"], "then": d["then"], "kind": "checked",
+                    "seeds": held, "mean": c["mean"], "p": c["p"],
+                    "outcome": "above at the rule's p" if above else "not above at the rule's p"})
     return out
 
 

@@ -644,6 +644,12 @@ def _last_point_counts(sd: SettingData, field: str) -> tuple[int, dict[str, dict
     return p, per, tot
 
 
+def _failure_split(per: dict[str, dict[str, int]], key: str) -> str:
+    """"name k/rest" for each direction with failures: k of them counted by ``key``, the rest not."""
+    return ", ".join(f"{name} {v[key]}/{v['trials'] - v['successes'] - v[key]}"
+                     for name, v in per.items() if v["trials"] > v["successes"])
+
+
 def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
     """Go-tos split by what the brain believed when each started (records that keep it)."""
     rows = []
@@ -657,8 +663,7 @@ def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list
         ok_n = tot["successes"] - ok_b
         fails = n - tot["successes"]
         rate = (lambda a, m: f"{a / m:.2f} ({a} of {m})" if m else "–")
-        detail = ", ".join(f"{name} {v['failed_believed']}/{v['trials'] - v['successes'] - v['failed_believed']}"
-                           for name, v in per.items() if v["trials"] > v["successes"])
+        detail = _failure_split(per, "failed_believed")
         rows.append([sd.name, str(n), f"{b} ({100 * b / n:.0f} %)" if n else "–", rate(ok_b, b), rate(ok_n, n - b),
                      f"{100 * (fails - tot['failed_believed']) / fails:.0f} %" if fails else "–", detail])
     if not rows:
@@ -684,8 +689,7 @@ def left_goal_section(settings: list[SettingData], results: dict[str, Any]) -> l
         results.setdefault(sd.name, {})["left_goal"] = {"point": p, "directions": per, "total": tot}
         fails = tot["trials"] - tot["successes"]
         left = tot["failed_left_goal"]
-        detail = ", ".join(f"{name} {v['failed_left_goal']}/{v['trials'] - v['successes'] - v['failed_left_goal']}"
-                           for name, v in per.items() if v["trials"] > v["successes"])
+        detail = _failure_split(per, "failed_left_goal")
         share = (lambda k: f"{k} ({100 * k / fails:.0f} %)" if fails else "–")
         rows.append([sd.name, str(tot["trials"]), str(fails), share(left), share(fails - left), detail])
     if not rows:
