@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from brain import Agent
+from brain.hypersom import search_radius
 from core.checkpoint import axes_of
 from core.iteration import act, observe
 from hardware.errors import BadConfigError
@@ -129,6 +130,9 @@ class Session:
     max_steps: int
     obs: Any = None
     postures: list[str] = field(default_factory=list)  # ground truth after every move
+    # ``curiosom evaluate --trace``: when a list, every go-to appends one leg with a row per move
+    # (what the brain chose and why, where the body went); tracing draws no random numbers.
+    trace: list[dict[str, Any]] | None = None
 
     async def start(self) -> str:
         await self.robot.connect()
@@ -151,12 +155,21 @@ class Session:
         belief = res.goto or {}
         seen = [start_posture]
         moves = 0
+        rows: list[dict[str, Any]] | None = None
+        if self.trace is not None:
+            rows = []
+            self.trace.append({"to": name, "from": start_posture, "target_state": target,
+                               "p_reach": float(belief.get("p_reach", 0.0)), "moves": rows})
         while not (res.goto and res.goto.get("done")):
+            if rows is not None:
+                rows.append(trace_row(self.agent, res))
             await act(self.robot, res.x_target, self.t_move, self.t_rest)
             self.obs, g = await observe(self.robot, self.agent.space)
             seen.append(str(self.obs.extra["posture"]))
             moves += 1
             res = self.agent.step(self.obs.x, g)
+            if rows is not None:
+                rows[-1].update(landed=int(res.state), posture=seen[-1])
         if self.agent.goto_state is not None:  # defensive: never leave a go-to running
             self.agent.stop_goto()
         final = str(self.obs.extra["posture"])
@@ -186,10 +199,32 @@ class Session:
         observations = await run_script(self.robot, script)
         if observations:
             self.obs = observations[-1]
+        if self.trace is not None:
+            self.trace.append({"script": f"back_to_{name}", "posture": str(self.obs.extra["posture"])})
         return str(self.obs.extra["posture"]) == name
 
     async def close(self) -> None:
         await self.robot.close()
+
+
+def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
+    """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
+    greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, or L1's
+    second step "settle"), the attempt's success probability P_SA, the goal node's mass and the
+    edge's, and GetTarget's search radius (None when go-to sends the posture itself)."""
+    s, g = int(res.state), int(res.next_goal)
+    e = agent.space.edge(s, g)
+    kind = agent.pending_kind if agent.edges is not None else "node"
+    m = float(agent.edges.m[e]) if kind == "edge" and e is not None else float(agent.som.m[g])
+    widen = agent.config.radius_scale  # as Agent._target widens it: L10, then G1's doubling per failure
+    if agent.config.goto_widen and agent.goto_state is not None:
+        widen *= 2.0 ** agent.goto_state.get("_fails", {}).get(f"{s}>{g}", 0)
+    radius = search_radius(m, widen) if agent.config.goto_explore and kind != "settle" else None
+    return {"state": s, "goal": g, "sent": kind,
+            "p_sa": None if e is None else float(agent.planner.p_success()[e]),
+            "m_goal": float(agent.som.m[g]),
+            "m_edge": None if agent.edges is None or e is None else float(agent.edges.m[e]),
+            "radius": radius}
 
 
 # ----------------------------------------------------------------------------- loading
@@ -281,14 +316,16 @@ def load_run(path: Path, config: dict[str, Any] | None = None) -> Run:
 
 
 # ----------------------------------------------------------------------------- the tests
-async def _trial(run: Run, test: str, trial: int, seed: int, max_steps: int) -> list[dict[str, Any]]:
+async def _trial(run: Run, test: str, trial: int, seed: int, max_steps: int,
+                 trace: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     sim_seed = seed * 10_000 + trial
     agent = run.agent([seed, trial, TESTS_ORDER.index(test)])
     robot = run.robot(sim_seed)
     if robot.info.dim_x != agent.config.dim_x:
         raise CliError(f"{run.path}: the brain has {agent.config.dim_x} servos, the body {robot.info.dim_x}")
     x0, m0 = agent.som.x.copy(), agent.som.m.copy()
-    s = Session(robot, agent, float(run.config.get("t_move", 1.0)), float(run.config.get("t_rest", 1.0)), max_steps)
+    s = Session(robot, agent, float(run.config.get("t_move", 1.0)), float(run.config.get("t_rest", 1.0)), max_steps,
+                trace=trace)
     base = {"test": test, "trial": trial, "sim_seed": sim_seed}
     records: list[dict[str, Any]] = []
     try:
@@ -385,6 +422,67 @@ def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | No
             "threshold": threshold, "targets": {n: target_state(probe, n) for n in target_names(probe)},
             "skipped": len(skipped), "directions": directions, "table": table_cells(directions, threshold),
             "records": records}
+
+
+def parse_trace(spec: str) -> tuple[str, int]:
+    """``--trace TEST[:TRIAL]`` -> (test, trial); TRIAL defaults to 0."""
+    test, _, trial = spec.partition(":")
+    if not trial:
+        return test, 0
+    if not trial.isdigit():
+        raise CliError(f"--trace takes TEST or TEST:TRIAL with TRIAL an integer >= 0, got {spec!r}")
+    return test, int(trial)
+
+
+def trace_run(path: Path, test: str, trial: int = 0, seed: int = 0, max_steps: int | None = None,
+              goto: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One trial of one test, exactly as ``evaluate_run`` plays it (the same brain and body
+    seeds, so the same moves), with every go-to move of it traced (``trace_row``)."""
+    run = load_run(path)
+    run.overrides = dict(goto or {})
+    probe = run.agent([seed])
+    tests = tests_for(probe)
+    if test not in tests:
+        raise CliError(f"--trace: no test {test!r} for this brain; one of {', '.join(tests)}")
+    steps = int(max_steps or probe.config.goto_max_steps)
+    legs: list[dict[str, Any]] = []
+    try:
+        records = asyncio.run(_trial(run, test, trial, seed, steps, trace=legs))
+    except BadConfigError as exc:
+        raise CliError(one_line(exc)) from exc
+    return {"run": str(path), "iteration": int(run.header.get("iteration", 0)), "test": test, "trial": trial,
+            "seed": seed, "max_steps": steps, **{k: getattr(probe.config, k) for k in GOTO_OVERRIDES},
+            "records": records, "legs": legs}
+
+
+def _num(v: float | None, fmt: str) -> str:
+    return "–" if v is None else format(v, fmt)
+
+
+def format_trace(t: dict[str, Any]) -> str:
+    """The trace as text: a table per go-to leg, then each counted direction's result."""
+    out = [f"go-to trace of {t['run']} (iteration {t['iteration']}): test {t['test']}, trial {t['trial']}, "
+           f"seed {t['seed']}, step limit {t['max_steps']}; postures by the simulator's ground truth"]
+    for leg in t["legs"]:
+        if "script" in leg:
+            out += ["", f"setup: the simulator's script {leg['script']} ended in {leg['posture']}"]
+            continue
+        out += ["", f"go-to {leg['from']} -> {leg['to']} (target state {leg['target_state']}, "
+                    f"believed p_reach {leg['p_reach']:.2f}): {len(leg['moves'])} move(s)",
+                "| move | state | goal | sent | P_SA | m goal | m edge | radius | landed | posture |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        for i, r in enumerate(leg["moves"], 1):
+            out.append(f"| {i} | {r['state']} | {r['goal']} | {r['sent']} | {_num(r['p_sa'], '.2f')} | "
+                       f"{r['m_goal']:.2f} | {_num(r['m_edge'], '.2f')} | {_num(r['radius'], '.2f')} | "
+                       f"{r.get('landed', '–')} | {r.get('posture', '–')} |")
+    out.append("")
+    for r in t["records"]:
+        if "skipped" in r:
+            out.append(f"skipped: {r['skipped']}")
+        else:
+            out.append(f"{r['direction']}: {'success' if r['success'] else 'failure'} "
+                       f"(ended in {r['final_posture']})")
+    return "\n".join(out)
 
 
 def summarize(records: list[dict[str, Any]], names: list[str]) -> dict[str, dict[str, Any]]:
@@ -500,10 +598,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if not getattr(args, "verbose", False):
         # Two INFO lines (connect/close) per trial would bury the table.
         logging.getLogger("hardware.sim.robot").setLevel(logging.WARNING)
+    goto = goto_overrides([n for n in GOTO_FLAGS if getattr(args, f"goto_{n}")])
+    if args.trace is not None:
+        if len(args.runs) != 1:
+            raise CliError(f"--trace follows one run, got {len(args.runs)}")
+        test, trial = parse_trace(args.trace)
+        t = trace_run(args.runs[0], test, trial, args.seed, args.max_steps, goto)
+        print(json.dumps(t) if args.json else format_trace(t))
+        return 0
     grids = {load_run(p).header["agent"]["config"]["grid"] for p in args.runs}  # bad input before any trial
     if len(grids) > 1:
         raise CliError(f"cannot average runs of different grids: {sorted(grids)}; evaluate them one by one")
-    goto = goto_overrides([n for n in GOTO_FLAGS if getattr(args, f"goto_{n}")])
     jobs = [(p, args.trials, args.seed, args.max_steps, args.threshold, goto) for p in args.runs]
     if args.jobs > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs))) as pool:
@@ -543,6 +648,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="G1: each failed go-to attempt at s->g doubles that attempt's search radius (goto_widen=True)")
     p.add_argument("--goto-retry", action="store_true",
                    help="G2: go-to plans a failed attempt as a retry from where it started (goto_retry=True)")
+    p.add_argument("--trace", metavar="TEST[:TRIAL]",
+                   help="play one trial of one test (right, left, belly, cw, ccw, sitting; trial 0 unless "
+                        "given) as the evaluation plays it, and print every go-to move: state, goal, the "
+                        "posture sent (node, edge or settle), P_SA, masses, radius, where the body landed")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -142,12 +142,17 @@ def test_table_cells_follow_the_thesis_notation():
     assert mean["x"]["rate"] == 0.5 and mean["x"]["runs"] == 2
 
 
+def _one_line_error(capsys: pytest.CaptureFixture, *args: str) -> str:
+    """``curiosom evaluate ARGS`` exits 2 with one error line; that line."""
+    assert cli_main(["evaluate", *args]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("curiosom: error:"), lines
+    return lines[0]
+
+
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture):
     def one_line(*args: str) -> str:
-        assert cli_main(["evaluate", *args]) == 2
-        lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
-        assert len(lines) == 1 and lines[0].startswith("curiosom: error:"), lines
-        return lines[0]
+        return _one_line_error(capsys, *args)
 
     assert "not found" in one_line(str(tmp_path / "missing"))
     assert "--trials" in one_line(str(tmp_path), "--trials", "0")
@@ -251,3 +256,50 @@ def test_summarize_counts_the_failures_that_got_to_the_goal_posture_and_left_it(
     assert ev.left_goal(roll) is None and "failed_left_goal" not in ev.summarize([roll], ["roll cw"])["roll cw"]
     old = [{k: v for k, v in r.items() if k != "postures"} for r in recs]  # records from before: no claim
     assert "failed_left_goal" not in ev.summarize(old, ["back->right"])["back->right"]
+
+
+def test_trace_plays_the_trial_the_evaluation_played(bioloid_run: Path, capsys: pytest.CaptureFixture):
+    """--trace right:1 is trial 1 of "right" as evaluate_run plays it (same seeds, same moves), and
+    each traced row's landing is the ground truth the record kept."""
+    d = ev.evaluate_run(bioloid_run, trials=2, seed=1, max_steps=4)
+    want = [r for r in d["records"] if r["test"] == "right" and r["trial"] == 1]
+    t = ev.trace_run(bioloid_run, "right", 1, seed=1, max_steps=4)
+    assert t["records"] == want
+    goto_legs = [leg for leg in t["legs"] if "script" not in leg]
+    for rec in want:  # the counted go-tos are legs of the trace, with the postures the record saw
+        leg = next(leg for leg in goto_legs if leg["to"] == rec["to"] and leg["from"] == rec["from"]
+                   and [rec["from"], *(r["posture"] for r in leg["moves"])] == rec["postures"])
+        assert len(leg["moves"]) == rec["moves"] and leg["target_state"] == rec["target_state"]
+        for row in leg["moves"]:
+            assert row["sent"] == "node" and row["m_edge"] is None  # a thesis brain has no edges
+            assert row["radius"] == pytest.approx(1.0 / (1.0 + row["m_goal"]))
+            assert row["p_sa"] is None or 0.0 <= row["p_sa"] <= 1.0
+    assert sum(len(leg["moves"]) for leg in goto_legs) >= sum(r["moves"] for r in want)
+    assert cli_main(["evaluate", str(bioloid_run), "--trace", "cw", "--max-steps", "2", "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| move | state | goal | sent | P_SA |" in out and "roll cw: " in out
+
+
+def test_trace_row_names_the_edge_posture_and_its_radius():
+    a = Agent(AgentConfig(dim_x=4, edge_postures=True, edge_use="goto"))
+    e = a.space.edge(2, 3)
+    a.edges.m[e], a.som.m[3] = 5.0, 1.0
+    res = type("Res", (), {"state": 2, "next_goal": 3})()
+    a._target(2, 3, goto=True)
+    row = ev.trace_row(a, res)
+    assert row["sent"] == "edge" and row["m_edge"] == 5.0 and row["radius"] == pytest.approx(1 / 6)
+    a.edges.m[e] = 0.5  # below edge_threshold 1: the node's posture and radius
+    a._target(2, 3, goto=True)
+    row = ev.trace_row(a, res)
+    assert row["sent"] == "node" and row["m_goal"] == 1.0 and row["radius"] == pytest.approx(0.5)
+    a.config = replace(a.config, goto_explore=False)
+    assert ev.trace_row(a, res)["radius"] is None  # the posture itself is sent
+
+
+def test_trace_bad_input_exits_2_with_one_line(bioloid_run: Path, capsys: pytest.CaptureFixture):
+    def one_line(*args: str) -> str:
+        return _one_line_error(capsys, *args)
+
+    assert "no test 'standing'" in one_line(str(bioloid_run), "--trace", "standing")
+    assert "TEST:TRIAL" in one_line(str(bioloid_run), "--trace", "right:x")
+    assert "one run, got 2" in one_line(str(bioloid_run), str(bioloid_run), "--trace", "right")
