@@ -210,8 +210,9 @@ class Session:
 def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
     greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, or L1's
-    second step "settle"), the attempt's success probability P_SA, the goal node's mass and the
-    edge's, and GetTarget's search radius (None when go-to sends the posture itself)."""
+    second step "settle"), the attempt's success probability P_SA (None for a settle, which is
+    no attempt), the goal node's mass and the edge's, and GetTarget's search radius (None when
+    go-to sends the posture itself, as a settle always does)."""
     s, g = int(res.state), int(res.next_goal)
     e = agent.space.edge(s, g)
     kind = agent.pending_kind if agent.edges is not None else "node"
@@ -221,7 +222,7 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
         widen *= 2.0 ** agent.goto_state.get("_fails", {}).get(f"{s}>{g}", 0)
     radius = search_radius(m, widen) if agent.config.goto_explore and kind != "settle" else None
     return {"state": s, "goal": g, "sent": kind,
-            "p_sa": None if e is None else float(agent.planner.p_success()[e]),
+            "p_sa": None if e is None or kind == "settle" else float(agent.planner.p_success()[e]),
             "m_goal": float(agent.som.m[g]),
             "m_edge": None if agent.edges is None or e is None else float(agent.edges.m[e]),
             "radius": radius}

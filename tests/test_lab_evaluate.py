@@ -294,6 +294,9 @@ def test_trace_row_names_the_edge_posture_and_its_radius():
     assert row["sent"] == "node" and row["m_goal"] == 1.0 and row["radius"] == pytest.approx(0.5)
     a.config = replace(a.config, goto_explore=False)
     assert ev.trace_row(a, res)["radius"] is None  # the posture itself is sent
+    a.pending_kind = "settle"  # L1's second step: a move to x_B, no attempt
+    row = ev.trace_row(a, type("Res", (), {"state": 3, "next_goal": 3})())
+    assert row["sent"] == "settle" and row["p_sa"] is None and row["radius"] is None
 
 
 def test_trace_bad_input_exits_2_with_one_line(bioloid_run: Path, capsys: pytest.CaptureFixture):
