@@ -85,6 +85,8 @@ def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[Set
                 continue
             if "postures" not in res and (p.parent / METRICS_NAME).is_file():
                 res["postures"] = posture_time(p.parent / METRICS_NAME)
+            if "targets" not in res:
+                res["targets"] = eval_targets(res)
             left_goal_from_records(res, p.parent)
             (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
         settings.append(sd)
@@ -118,14 +120,19 @@ def posture_time(metrics: Path) -> dict[str, Any] | None:
     None without ground truth (a real robot's run)."""
     counts: dict[str, int] = {}
     pairs: dict[tuple[str, str], int] = {}
+    states: dict[str, dict[str, int]] = {}  # posture -> brain state (as a JSON key) -> iterations
     last = None
     for line in metrics.read_text().splitlines():
         if not line.strip():
             continue
-        posture = json.loads(line).get("posture")
+        row = json.loads(line)
+        posture = row.get("posture")
         if posture is None:
             return None
         counts[posture] = counts.get(posture, 0) + 1
+        if row.get("state") is not None:
+            by = states.setdefault(posture, {})
+            by[str(row["state"])] = by.get(str(row["state"]), 0) + 1
         if last is not None and posture != last:
             key = (min(last, posture), max(last, posture))  # either way
             pairs[key] = pairs.get(key, 0) + 1
@@ -137,7 +144,65 @@ def posture_time(metrics: Path) -> dict[str, Any] | None:
     top = max(pairs, key=lambda k: pairs[k]) if pairs else None
     return {"iterations": n, "share": {k: v / n for k, v in counts.items()},
             "top2": sum(sorted(counts.values())[-2:]) / n,
-            "top_pair": list(top) if top else None, "top_pair_share": pairs[top] / changes if top else None}
+            "top_pair": list(top) if top else None, "top_pair_share": pairs[top] / changes if top else None,
+            "states": states}
+
+
+def eval_targets(res: dict[str, Any]) -> dict[str, int] | None:
+    """The go-to target state of each named posture, as the cell's last evaluation used it (its
+    ``targets``), or None where the cell has no evaluation that kept them."""
+    evals = res.get("evals") or {}
+    points = sorted((int(k) for k in evals), reverse=True)
+    targets = (evals[str(points[0])].get("targets") if points else None) or None
+    return {k: int(v) for k, v in targets.items()} if targets else None
+
+
+GRID_POSTURES = ("back", "right", "left", "belly", "sitting")  # the go-to tests' lying and sitting targets
+
+
+def grid_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Where each named posture lay on the brain's grid during training (ground truth against the
+    state the brain concluded), and how much of it was in the go-to's target state."""
+    rows, found = [], False
+    for sd in (s for s in settings if s.is_train):
+        got = [(c["postures"], c["targets"]) for c in sd.cells
+               if (c.get("postures") or {}).get("states") and c.get("targets")]
+        if not got:
+            continue
+        out: dict[str, Any] = {}
+        for name in GRID_POSTURES:
+            per_seed, pooled = [], {}
+            for post, targets in got:
+                by = post["states"].get(name) or {}
+                n = sum(by.values())
+                if not n or name not in targets:
+                    continue
+                per_seed.append(by.get(str(targets[name]), 0) / n)
+                for k, v in by.items():
+                    pooled[k] = pooled.get(k, 0) + v
+            if not per_seed:
+                continue
+            total = sum(pooled.values())
+            common = sorted(pooled.items(), key=lambda kv: -kv[1])[:3]
+            targets_used = sorted({t[name] for _, t in got if name in t})
+            out[name] = {"seeds": len(per_seed), "in_target": float(np.mean(per_seed)), "targets": targets_used,
+                         "commonest": [[int(k), v / total] for k, v in common]}
+            found = True
+            rows.append([sd.name, name, ", ".join(map(str, targets_used)), str(len(per_seed)),
+                         f"{100 * out[name]['in_target']:.0f} %",
+                         ", ".join(f"{k} ({100 * v / total:.0f} %)" for k, v in common)])
+        if out:
+            results.setdefault(sd.name, {})["grid"] = out
+    if not found:
+        return []
+    return ["## Where the postures lie on the grid", "",
+            "Every training iteration of a cell by its ground-truth posture and the state the brain "
+            "concluded from the sensor (`metrics.jsonl`). *In the target*: of the iterations in the "
+            "posture, the share in the state its go-to test aims at (the cell's last evaluation), mean "
+            "over seeds. *Commonest states*: pooled over seeds. A posture whose time is spread over "
+            "several states can be reached in one and be left again by a go-to heading for another.", "",
+            *_md_table(["setting", "posture", "target state", "seeds", "in the target", "commonest states"], rows),
+            ""]
 
 
 def posture_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
@@ -1010,6 +1075,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += belief_section(settings, results)
     lines += left_goal_section(settings, results)
     lines += posture_section(settings, results)
+    lines += grid_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
     lines += drift_section(settings, results)
     lines += unit_section(settings, results)

@@ -220,6 +220,19 @@ def test_report_has_every_part(tiny_run):
     assert data["settings"]["ref"]["states"]["8"] == [
         json.loads((out / f"cells/ref/seed-{s}/metrics.jsonl").read_text().splitlines()[7])["visited_states"]
         for s in (0, 1)]
+    # where the postures lay on the grid: recounted from the metrics and the evaluation's own targets
+    assert "## Where the postures lie on the grid" in text
+    shares = []
+    for s in (0, 1):
+        rows = [json.loads(ln) for ln in (out / f"cells/ref/seed-{s}/metrics.jsonl").read_text().splitlines()]
+        recs = json.loads((out / f"cells/ref/seed-{s}/eval-8.json").read_text())
+        back = 2  # the evaluation's own target for back, as its records say where they have one
+        assert all(r["target_state"] == back for r in recs if r.get("to") == "back")
+        on_back = [r["state"] for r in rows if r["posture"] == "back"]
+        shares.append(on_back.count(back) / len(on_back))
+    grid = data["settings"]["ref"]["grid"]["back"]
+    assert grid["seeds"] == 2 and grid["in_target"] == pytest.approx(np.mean(shares)) and grid["targets"] == [2]
+    assert sum(v for _, v in grid["commonest"]) <= 1.0 + 1e-9
 
 
 def test_results_do_not_depend_on_jobs_or_order(tiny_run, tmp_path):
@@ -679,6 +692,10 @@ def test_posture_time_counts_shares_the_two_most_visited_and_the_commonest_pair(
     assert got["top2"] == 8 / 12  # back 5 + belly 3
     # 8 changes: back-belly, belly-left x4, belly-right, right-back, back-sitting; belly<->left is 4 of 8
     assert got["top_pair"] == ["belly", "left"] and got["top_pair_share"] == 4 / 8
+    assert got["states"] == {}  # no brain state in these rows
+    m.write_text("".join(json.dumps({"iteration": i + 1, "posture": p, "state": st}) + "\n"
+                         for i, (p, st) in enumerate([("right", 14), ("right", 9), ("right", 9), ("back", 2)])))
+    assert posture_time(m)["states"] == {"right": {"14": 1, "9": 2}, "back": {"2": 1}}
     m.write_text(json.dumps({"iteration": 1, "state": 3}) + "\n")  # a real robot's log: no ground truth
     assert posture_time(m) is None
 
