@@ -56,6 +56,14 @@ class AgentConfig:
     # last posture *sent* that made its move (whatever train_x says the nodes learn), where "mean"
     # keeps L1's mass-weighted mean of the arrivals' datapoints. Masses are L1's either way.
     edge_x: str = "mean"
+    # L15 (beyond the thesis; hindsight, as in hindsight experience replay): a learning move from
+    # s_i that arrived in another state s_f than its goal also trains the edge s_i -> s_f, when
+    # s_f is an action of s_i, as a success of that edge with the datapoint's posture (L14's posture
+    # sent with edge_x "sent"). The planner, its T and the nodes are unchanged. Measured cause: in
+    # learner-ra2's ra2-keep-edge brains 29 % of the failed back -> right go-to moves were 2 -> 14
+    # with the node posture (no earned edge), while 9 % of the thesis learner's moves from the back
+    # ended on its right side aiming elsewhere (docs/sim.md, "What one posture move can do").
+    edge_hindsight: bool = False
     sa_mass: bool = False  # L2: a node's mass is the sum of its incoming state-actions' masses
     decay_start: bool = False  # L3: a failed transition decays the start node too
     ts_init: str = "once"  # L6: "once" (C6) or "per_neighbour" (section 2.1.6 literally)
@@ -130,6 +138,8 @@ class AgentConfig:
             raise ValueError(f"edge_use={self.edge_use!r} needs edge_postures=True (it says where edge postures are used)")
         if self.edge_x != "mean" and not self.edge_postures:
             raise ValueError(f"edge_x={self.edge_x!r} needs edge_postures=True (it says what an edge posture holds)")
+        if self.edge_hindsight and not self.edge_postures:
+            raise ValueError("edge_hindsight=True needs edge_postures=True (it trains the edge postures)")
         if self.fail_value == "stay" and self.transition_model == "full":
             raise ValueError("fail_value='stay' needs transition_model='success' "
                              "(the full model already values where failures lead)")
@@ -327,6 +337,8 @@ class Agent:
                 if self.edges is not None and train:
                     x_edge = sent if sent is not None and self.config.edge_x == "sent" else x
                     self.edges.record(prev, goal, s_c, x_edge, m_prime)
+                    if self.config.edge_hindsight and s_c not in (goal, prev):
+                        self.edges.record(prev, s_c, s_c, x_edge, m_prime)  # L15: a success of prev -> s_c
                 change = self._rho(goal) - rho_before if self.config.chooser == "mass" else None
                 r = self.planner.observe(prev, goal, s_c, change)  # 4. train the RL on s_p -> s_g ended in s_c
                 rewards = {k: r[k] for k in ("reward_s", "reward_sa", "reward")}

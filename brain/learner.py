@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 # The options and their thesis values. chooser and transition_model are shared with the
 # thesis's own experiments (Experiment 2 varies the chooser), so only their extensions count.
 THESIS: dict[str, Any] = {
-    "edge_postures": False, "edge_threshold": 1.0, "edge_use": "both", "edge_x": "mean", "sa_mass": False, "decay_start": False,
+    "edge_postures": False, "edge_threshold": 1.0, "edge_use": "both", "edge_x": "mean", "edge_hindsight": False, "sa_mass": False, "decay_start": False,
     "ts_init": "once", "fail_value": "none", "train_x": "present", "train_on": "all", "node_x": "mean", "freeze_every": 0, "freeze_for": 0,
     "radius_scale": 1.0, "rehearse_every": 0, "rehearse_for": 0,
     "goto_widen": False, "goto_retry": False,

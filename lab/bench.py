@@ -42,10 +42,12 @@ class ToyBody:
 # which cost nothing per step (README, "Benchmarks"), and L12, which is refused with L2 (both
 # decide what a node's mass is made of). L11 is in: a rehearsal step solves the go-to values
 # once more, so a quarter of the steps (50 of every 200) cost more. L13 and L14 are in since
-# 2026-12-17 (a copy in place of a mean, for a node and for an edge).
+# 2026-12-17 (a copy in place of a mean, for a node and for an edge), and L15 (one more edge
+# record on a move that arrived elsewhere).
 ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
                                    fail_value="stay", chooser="conn", train_x="goal",
-                                   rehearse_every=200, rehearse_for=50, node_x="last", edge_x="sent")
+                                   rehearse_every=200, rehearse_for=50, node_x="last", edge_x="sent",
+                                   edge_hindsight=True)
 
 
 def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0,

@@ -62,6 +62,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--edge-x", choices=list(EDGE_XS), default=None,
                    help="L14: an edge holds the mass-weighted mean of its arrivals' postures ('mean', default) "
                         "or the last posture sent that made its move ('sent'); needs --edge-postures")
+    g.add_argument("--edge-hindsight", action="store_true", default=None,
+                   help="L15: a learning move that arrived in another state than its goal trains that "
+                        "state's edge too, as a success with its posture; needs --edge-postures")
     g.add_argument("--sa-mass", action="store_true", default=None, help="L2: per-state-action mass")
     g.add_argument("--decay-start", action="store_true", default=None,
                    help="L3: a failure decays the start node too")

@@ -73,9 +73,9 @@ def option_sets() -> dict[str, dict[str, object]]:
     from brain.learner import PRESETS
     from lab.bench import ALL_OPTIONS
 
-    # The file predates L11 (rehearsal), L13 and L14, which bench's set now has too; their own
+    # The file predates L11 (rehearsal), L13, L14 and L15, which bench's set now has too; their own
     # tests pin them.
-    later = ("rehearse_every", "rehearse_for", "node_x", "edge_x")
+    later = ("rehearse_every", "rehearse_for", "node_x", "edge_x", "edge_hindsight")
     before_l11 = {k: v for k, v in ALL_OPTIONS.items() if k not in later}
     return {"all-options": before_l11, "extended": dict(PRESETS["extended"]),
             "stay": dict(fail_value="stay"), "full": dict(transition_model="full")}

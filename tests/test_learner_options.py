@@ -179,6 +179,57 @@ def test_sent_edge_needs_edges_and_checkpoints_continue_it():
     assert conv.config.edge_x == "sent" and not conv.edges.m.any()
 
 
+# -- L15: hindsight edges -----------------------------------------------------------------------
+def test_hindsight_trains_the_edge_of_where_a_move_arrived_and_nothing_else():
+    """With edge_hindsight a learning move that arrived in s_f (not its goal, not its start) is a
+    success of the edge s_i -> s_f too, with the posture L14 keeps; the goal's edge, the nodes,
+    the planner and every choice are L14's, bit for bit."""
+    base = dict(grid="5x5", ra=2, chooser="ac", edge_postures=True, edge_use="goto", edge_threshold=0.5,
+                edge_x="sent")
+    plain, hind = Agent(AgentConfig(**base)), Agent(AgentConfig(**base, edge_hindsight=True))
+    rng = np.random.default_rng(5)
+    w = rng.normal(0.0, 0.7, (2, 18))
+    x = np.zeros(18)
+    relabelled = 0
+    for _ in range(300):
+        g = hind.space.global_from_sensors(world(x, w, rng))
+        sent_before = hind.pending_x.copy() if hind.pending_x is not None else None
+        m_before = hind.edges.m.copy()
+        r_plain, r_hind = plain.step(x, g), hind.step(x, g)
+        assert r_plain.next_goal == r_hind.next_goal and np.array_equal(r_plain.x_target, r_hind.x_target)
+        s_i, s_g, s_f = r_hind.prev_state, r_hind.goal, r_hind.state
+        if s_i is not None and s_f not in (s_g, s_i) and hind.space.edge(s_i, s_f) is not None:
+            e = hind.space.edge(s_i, s_f)
+            assert hind.edges.m[e] == pytest.approx(m_before[e] + r_hind.m_prime)
+            assert np.array_equal(hind.edges.x[e], sent_before)  # the posture sent that got there
+            relabelled += 1
+        x = r_hind.x_target
+    assert relabelled > 20
+    changed = hind.edges.m != plain.edges.m
+    assert changed.any()  # hindsight added mass somewhere
+    assert np.array_equal(plain.som.x, hind.som.x) and np.array_equal(plain.som.m, hind.som.m)
+    assert np.array_equal(plain.planner.v, hind.planner.v)  # the planner learns as before
+
+
+def test_hindsight_records_no_edge_for_a_state_out_of_reach_and_needs_edges():
+    a = Agent(AgentConfig(grid="5x5", ra=1, dim_x=3, edge_postures=True, edge_hindsight=True))
+    a.step(np.zeros(3), a.space.g[2])  # start on the back, cell 2
+    a.pending = (2, 3, "learn")  # aimed at 3, arrived in 14: two cells away, no action 2 -> 14 at r_a = 1
+    a.pending_x = np.full(3, 0.3)
+    a.step(np.zeros(3), a.space.g[14])
+    assert a.space.edge(2, 14) is None and not a.edges.m.any()  # nothing recorded anywhere
+    goal = a.pending[1]  # the brain's own next goal from 14; arrive in another action of 14
+    s_f = next(int(a.space.dst[e]) for e in a.space.actions(14) if a.space.dst[e] not in (goal, 14))
+    a.step(np.zeros(3), a.space.g[s_f])
+    e = a.space.edge(14, s_f)
+    assert a.edges.m[e] > 0 and np.count_nonzero(a.edges.m) == 1
+    with pytest.raises(ValueError, match="edge_hindsight=True needs edge_postures=True"):
+        AgentConfig(edge_hindsight=True)
+    header, arrays = a.to_state()
+    b = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    assert b.config.edge_hindsight and b.config.learner == "custom"
+
+
 class _UnitRng:
     """u = 1 and n = (1, ..., 1): GetTarget's offset from x_g is then exactly its radius."""
 
