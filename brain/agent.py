@@ -61,8 +61,8 @@ class AgentConfig:
     # s_f is an action of s_i, as a success of that edge with the datapoint's posture (L14's posture
     # sent with edge_x "sent"). The planner, its T and the nodes are unchanged. Measured cause: in
     # learner-ra2's ra2-keep-edge brains 29 % of the failed back -> right go-to moves were 2 -> 14
-    # with the node posture (no earned edge), while 9 % of the thesis learner's moves from the back
-    # ended on its right side aiming elsewhere (docs/sim.md, "What one posture move can do").
+    # with the node posture (no earned edge), while 381 of the 637 moves from the back onto the
+    # right side in their training arrived in another state than the one aimed at (docs/algorithm.md, L15).
     edge_hindsight: bool = False
     sa_mass: bool = False  # L2: a node's mass is the sum of its incoming state-actions' masses
     decay_start: bool = False  # L3: a failed transition decays the start node too
