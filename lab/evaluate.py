@@ -160,14 +160,18 @@ class Session:
             rows = []
             self.trace.append({"to": name, "from": start_posture, "target_state": target,
                                "p_reach": float(belief.get("p_reach", 0.0)), "moves": rows})
+        steps: list[list[Any]] = []  # per move [state, goal, posture sent, state landed in]: the report's census
         while not (res.goto and res.goto.get("done")):
             if rows is not None:
                 rows.append(trace_row(self.agent, res))
+            sent = self.agent.pending_kind if self.agent.edges is not None else "node"
+            steps.append([int(res.state), int(res.next_goal), sent])
             await act(self.robot, res.x_target, self.t_move, self.t_rest)
             self.obs, g = await observe(self.robot, self.agent.space)
             seen.append(str(self.obs.extra["posture"]))
             moves += 1
             res = self.agent.step(self.obs.x, g)
+            steps[-1].append(int(res.state))
             if rows is not None:
                 rows[-1].update(landed=int(res.state), posture=seen[-1])
         if self.agent.goto_state is not None:  # defensive: never leave a go-to running
@@ -178,7 +182,8 @@ class Session:
         return {"to": name, "from": start_posture, "target_state": target, "final_state": int(res.state),
                 "agent_reached": bool(res.goto and res.goto.get("reached")), "moves": moves,
                 "p_reach": float(belief.get("p_reach", 0.0)), "believed": bool(belief.get("reachable", False)),
-                "final_posture": final, "final_truth": truth, "success": final == name, "postures": seen}
+                "final_posture": final, "final_truth": truth, "success": final == name, "postures": seen,
+                "steps": steps}
 
     async def scripted(self, name: str) -> bool:
         """Reset onto the back and play the simulator's hand-written script to ``name``, if any.

@@ -87,6 +87,8 @@ def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[Set
                 res["postures"] = posture_time(p.parent / METRICS_NAME)
             if "targets" not in res:
                 res["targets"] = eval_targets(res)
+            if "failed_moves" not in res:
+                res["failed_moves"] = failed_moves(res, p.parent)
             left_goal_from_records(res, p.parent)
             (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
         settings.append(sd)
@@ -155,6 +157,66 @@ def eval_targets(res: dict[str, Any]) -> dict[str, int] | None:
     points = sorted((int(k) for k in evals), reverse=True)
     targets = (evals[str(points[0])].get("targets") if points else None) or None
     return {k: int(v) for k, v in targets.items()} if targets else None
+
+
+def failed_moves(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
+    """The moves of the failed one-way go-tos (not the rolls) at the cell's last evaluation point,
+    from its eval-P.json records (their ``steps``: start state, goal, posture sent, state landed
+    in), counted per (start, goal, posture sent) with how each ended: in its goal, where it
+    started, or elsewhere. None for records without steps (evaluated before they were kept)."""
+    points = sorted(int(k) for k in (res.get("evals") or {}))
+    path = cell_dir / f"eval-{points[-1]}.json" if points else None
+    if path is None or not path.is_file():
+        return None
+    try:
+        records = json.loads(path.read_text())
+    except ValueError:
+        return None
+    failed = [r for r in records if isinstance(r, dict) and "direction" in r and not r["direction"].startswith("roll")
+              and not r.get("success", True)]
+    if not failed or any("steps" not in r for r in failed):
+        return None
+    counts: dict[str, list[int]] = {}
+    for r in failed:
+        for st, goal, sent, landed in r["steps"]:
+            c = counts.setdefault(f"{st}>{goal}>{sent}", [0, 0, 0, 0])
+            c[0] += 1
+            c[1 if landed == goal else 2 if landed == st else 3] += 1
+    return {"failures": len(failed), "moves": sum(c[0] for c in counts.values()), "counts": counts}
+
+
+def failed_moves_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Where the failed go-tos spent their moves, per setting, summed over seeds (failed_moves)."""
+    rows = []
+    for sd in settings:
+        got = [c["failed_moves"] for c in sd.cells if c.get("failed_moves")]
+        if not got:
+            continue
+        counts: dict[str, list[int]] = {}
+        for g in got:
+            for k, v in g["counts"].items():
+                acc = counts.setdefault(k, [0, 0, 0, 0])
+                for i in range(4):
+                    acc[i] += v[i]
+        moves = sum(v[0] for v in counts.values())
+        top = sorted(counts.items(), key=lambda kv: (-kv[1][0], kv[0]))[:5]
+        results.setdefault(sd.name, {})["failed_moves"] = {
+            "seeds": len(got), "failures": sum(g["failures"] for g in got), "moves": moves,
+            "top": [[*k.split(">"), *v] for k, v in top]}
+        for k, (n, made, stayed, other) in top:
+            st, goal, sent = k.split(">")
+            rows.append([sd.name, f"{st} → {goal}", sent, f"{n} ({100 * n / moves:.0f} %)",
+                         f"{100 * made / n:.0f} %", f"{100 * stayed / n:.0f} %", f"{100 * other / n:.0f} %"])
+    if not rows:
+        return []
+    return ["## Why go-to fails: where the failed go-tos spent their moves", "",
+            "At the last evaluation point, every move of the failed one-way go-tos (not the rolls), summed over "
+            "seeds and trials, by the attempt the plan made (start state → goal) and the posture it sent (`node`: "
+            "GetTarget around x_g; `edge`: around L1's x_{s→g}; `settle`: L1's second step); the five commonest per "
+            "setting, and how each ended: in its goal, in the state it started from, or elsewhere. "
+            "`curiosom evaluate CELL --trace TEST` shows one trial move by move.", "",
+            *_md_table(["setting", "attempt", "sent", "moves (of the failures')", "reached its goal", "stayed",
+                        "elsewhere"], rows), ""]
 
 
 GRID_POSTURES = ("back", "right", "left", "belly", "sitting")  # the go-to tests' lying and sitting targets
@@ -1074,6 +1136,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += goto_section(exp_name if one else "", settings, rows_data, results)
     lines += belief_section(settings, results)
     lines += left_goal_section(settings, results)
+    lines += failed_moves_section(settings, results)
     lines += posture_section(settings, results)
     lines += grid_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)

@@ -233,6 +233,19 @@ def test_report_has_every_part(tiny_run):
     grid = data["settings"]["ref"]["grid"]["back"]
     assert grid["seeds"] == 2 and grid["in_target"] == pytest.approx(np.mean(shares)) and grid["targets"] == [2]
     assert sum(v for _, v in grid["commonest"]) <= 1.0 + 1e-9
+    # where the failed go-tos spent their moves: recounted from the records' steps
+    moves, fails = 0, 0
+    for s in (0, 1):
+        recs = json.loads((out / f"cells/ref/seed-{s}/eval-8.json").read_text())
+        failed = [r for r in recs if "direction" in r and not r["direction"].startswith("roll") and not r["success"]]
+        fails += len(failed)
+        moves += sum(len(r["steps"]) for r in failed)
+        for r in failed:
+            assert len(r["steps"]) == r["moves"] and [st[3] for st in r["steps"]][-1] == r["final_state"]
+    fm = data["settings"]["ref"]["failed_moves"]
+    assert fm["failures"] == fails > 0 and fm["moves"] == moves
+    assert all(n == made + stayed + other for *_, n, made, stayed, other in fm["top"])
+    assert "## Why go-to fails: where the failed go-tos spent their moves" in text
 
 
 def test_results_do_not_depend_on_jobs_or_order(tiny_run, tmp_path):

@@ -270,6 +270,7 @@ def test_trace_plays_the_trial_the_evaluation_played(bioloid_run: Path, capsys: 
         leg = next(leg for leg in goto_legs if leg["to"] == rec["to"] and leg["from"] == rec["from"]
                    and [rec["from"], *(r["posture"] for r in leg["moves"])] == rec["postures"])
         assert len(leg["moves"]) == rec["moves"] and leg["target_state"] == rec["target_state"]
+        assert rec["steps"] == [[r["state"], r["goal"], r["sent"], r["landed"]] for r in leg["moves"]]
         for row in leg["moves"]:
             assert row["sent"] == "node" and row["m_edge"] is None  # a thesis brain has no edges
             assert row["radius"] == pytest.approx(1.0 / (1.0 + row["m_goal"]))
