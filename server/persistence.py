@@ -15,6 +15,8 @@ checkpoint is written. A crash between the two leaves row n with checkpoint n-1,
 reverse. On start the checkpoint is the truth: rows after its iteration are deleted (at most the
 one in flight), and the move it recorded as pending is executed again, so at most one iteration
 is lost.
+A commit whose checkpoint fails takes its row back (``Store.commit``), so retries on a full
+disk never leave more than that one row.
 
 Storage trouble (a full or read-only disk) never stops a state change: the event log and the
 E-stop marker are best effort and the failure is kept in ``Store.storage_error`` for
@@ -215,6 +217,9 @@ class Store:
         self.db_path = self.dir / DB_NAME
         self._log: RunLog | None = None
         self._write_lock = threading.Lock()
+        # A row whose checkpoint failed and that could not be taken back at once (the disk was
+        # full for the DELETE too): rows after this iteration go before the next row is added.
+        self._take_back_after: int | None = None
         self.last_checkpoint_s = 0.0  # seconds the last checkpoint write took
         self.last_checkpoint_bytes = 0
         self.storage_error: str | None = None  # the last failed write, until one succeeds
@@ -397,20 +402,45 @@ class Store:
 
     def commit(self, row: IterationRow | None, header: dict[str, Any],
                arrays: dict[str, np.ndarray]) -> None:
-        """Row first, then the checkpoint (see the module docstring for why)."""
+        """Row first, then the checkpoint (see the module docstring for why).
+
+        When the checkpoint is not written (a full disk), the row is taken back, so the log is
+        never more than the one row in flight ahead of the checkpoint on disk: a daemon that
+        retries by itself and fails again, then is restarted once space is freed, resumes
+        from its checkpoint instead of refusing to drop several rows. The rows of iterations
+        whose checkpoint failed are missing from the log; the next checkpoint that is written
+        holds what the brain learnt in them.
+        """
         with self._write_lock:
+            appended = False
             try:
+                if self._take_back_after is not None:
+                    self.log.delete_after(self._take_back_after)
+                    self._take_back_after = None
                 if row is not None:
                     self.log.append(row)
+                    appended = True
                 t0 = time.perf_counter()
                 data = encode_checkpoint(header, arrays)
                 atomic_write(self.checkpoint_path, data, mode=FILE_MODE, keep_prev=True)
             except (sqlite3.Error, OSError) as exc:
+                if appended and row is not None:
+                    self._take_back(row.iteration - 1)
                 self._failed("checkpoint not written", exc)
                 raise
             self._succeeded()
             self.last_checkpoint_s = time.perf_counter() - t0
             self.last_checkpoint_bytes = len(data)
+
+    def _take_back(self, after: int) -> None:
+        """Delete the log rows after ``after`` (the row of a failed checkpoint); if the disk
+        refuses that too, remember it for the next commit."""
+        try:
+            self.log.delete_after(after)
+        except sqlite3.Error as exc:
+            log.warning("storage: could not take back the row of a failed checkpoint (%s); "
+                        "will before the next row", exc)
+            self._take_back_after = after
 
     @property
     def estop_engaged(self) -> bool:

@@ -86,6 +86,44 @@ def test_recovery_refuses_to_delete_more_than_one_row(tmp_path: Path) -> None:
     assert store.log.last_iteration() == 4
 
 
+def test_a_failed_checkpoint_takes_its_row_back_so_a_restart_resumes(tmp_path: Path, monkeypatch) -> None:
+    """A full disk that takes the row but not the checkpoint, twice (the daemon retries by
+    itself): the rows are taken back, and the restarted store resumes from the checkpoint on
+    disk instead of refusing to drop two rows. If the disk refuses the DELETE too, the row goes
+    before the next one is added."""
+    import server.persistence as persistence
+
+    store = Store(tmp_path)
+    store.commit(row(1), header(1), {"a": np.zeros(2)})
+    real = persistence.atomic_write
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(persistence, "atomic_write", full)
+    for i in (2, 3):
+        with pytest.raises(OSError):
+            store.commit(row(i), header(i), {"a": np.ones(2)})
+        assert store.log.last_iteration() == 1 and store.storage_error
+    # the DELETE refused as well: the row stays until the next commit takes it back first
+    delete = store.log.delete_after
+
+    def no_delete(after):
+        raise persistence.sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(store.log, "delete_after", no_delete)
+    with pytest.raises(OSError):
+        store.commit(row(4), header(4), {"a": np.ones(2)})
+    assert store.log.last_iteration() == 4
+    monkeypatch.setattr(store.log, "delete_after", delete)
+    monkeypatch.setattr(persistence, "atomic_write", real)
+    store.commit(row(5), header(5), {"a": np.full(2, 5.0)})  # space again
+    assert [r["iteration"] for r in store.log.metrics_since(0, 10)] == [1, 5]
+    store.close()
+    res = Store(tmp_path).open_run(EXPECTED)
+    assert res.header["iteration"] == 5 and res.dropped_rows == 0
+
+
 def test_log_without_checkpoint_is_refused(tmp_path: Path) -> None:
     store = Store(tmp_path)
     for i in (1, 2, 3):
