@@ -374,9 +374,7 @@ class Agent:
     def _target(self, s: int, goal: int, explore: bool = True, goto: bool = False) -> np.ndarray:
         """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1;
         with edge_use "goto", in go-to only). G1 widens a go-to retry's radius, L10 every radius."""
-        widen = self.config.radius_scale  # L10; 1.0 is eq 2.14 itself
-        if goto and self.config.goto_widen and self.goto_state is not None:
-            widen = widen * 2.0 ** self.goto_state.get("_fails", {}).get(f"{s}>{goal}", 0)
+        widen = self.radius_widen(s, goal, goto)
         if self.edges is not None:
             e = self.space.edge(s, goal) if goto or self.config.edge_use == "both" else None
             if e is not None and self.edges.earned(e):
@@ -384,6 +382,14 @@ class Agent:
                 return self.edges.target(e, self.rng, explore, widen)
             self.pending_kind = "node"
         return self.som.target(goal, self.rng, explore=explore, widen=widen)
+
+    def radius_widen(self, s: int, goal: int, goto: bool = False) -> float:
+        """The factor on eq 2.14's search radius for an attempt at s -> goal: L10's radius_scale
+        (1.0 is eq 2.14 itself), doubled in a go-to for each failed try at it with G1."""
+        widen = self.config.radius_scale
+        if goto and self.config.goto_widen and self.goto_state is not None:
+            widen = widen * 2.0 ** self.goto_state.get("_fails", {}).get(f"{s}>{goal}", 0)
+        return widen
 
     def freeze_phase(self, iteration: int | None = None) -> bool:
         """L9: whether the datapoint of step ``iteration`` (default: the next step's, the agent's

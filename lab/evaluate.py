@@ -164,8 +164,7 @@ class Session:
         while not (res.goto and res.goto.get("done")):
             if rows is not None:
                 rows.append(trace_row(self.agent, res))
-            sent = self.agent.pending_kind if self.agent.edges is not None else "node"
-            steps.append([int(res.state), int(res.next_goal), sent])
+            steps.append([int(res.state), int(res.next_goal), sent_kind(self.agent)])
             await act(self.robot, res.x_target, self.t_move, self.t_rest)
             self.obs, g = await observe(self.robot, self.agent.space)
             seen.append(str(self.obs.extra["posture"]))
@@ -212,6 +211,11 @@ class Session:
         await self.robot.close()
 
 
+def sent_kind(agent: Agent) -> str:
+    """Whose posture the planned move sends: "node", "edge" (L1) or "settle" (L1's second step)."""
+    return agent.pending_kind if agent.edges is not None else "node"
+
+
 def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
     greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, or L1's
@@ -220,12 +224,10 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     go-to sends the posture itself, as a settle always does)."""
     s, g = int(res.state), int(res.next_goal)
     e = agent.space.edge(s, g)
-    kind = agent.pending_kind if agent.edges is not None else "node"
+    kind = sent_kind(agent)
     m = float(agent.edges.m[e]) if kind == "edge" and e is not None else float(agent.som.m[g])
-    widen = agent.config.radius_scale  # as Agent._target widens it: L10, then G1's doubling per failure
-    if agent.config.goto_widen and agent.goto_state is not None:
-        widen *= 2.0 ** agent.goto_state.get("_fails", {}).get(f"{s}>{g}", 0)
-    radius = search_radius(m, widen) if agent.config.goto_explore and kind != "settle" else None
+    radius = (search_radius(m, agent.radius_widen(s, g, goto=True))
+              if agent.config.goto_explore and kind != "settle" else None)
     return {"state": s, "goal": g, "sent": kind,
             "p_sa": None if e is None or kind == "settle" else float(agent.planner.p_success()[e]),
             "m_goal": float(agent.som.m[g]),
