@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,17 +103,34 @@ def left_goal_from_records(res: dict[str, Any], cell_dir: Path) -> None:
 
     for point, ev in (res.get("evals") or {}).items():
         dirs = ev.get("directions") or {}
-        path = cell_dir / f"eval-{point}.json"
-        if all("failed_left_goal" in d for d in dirs.values()) or not path.is_file():
+        if all("failed_left_goal" in d for d in dirs.values()):
             continue
-        try:
-            records = json.loads(path.read_text())
-        except ValueError:
-            continue  # a damaged file says nothing; the report goes on without the count
+        records = eval_records(cell_dir, point)
+        if records is None:
+            continue
         for name, d in dirs.items():
             got = [left_goal(r) for r in records if isinstance(r, dict) and r.get("direction") == name]
             if got and len(got) == d.get("trials") and all(v is not None for v in got):
                 d["failed_left_goal"] = sum(got)
+
+
+def eval_records(cell_dir: Path, point: int | str) -> list[Any] | None:
+    """A cell's eval-P.json records of evaluation point P, or None where there is no readable
+    file (a damaged file says nothing; the report goes on without what it would have given)."""
+    path = cell_dir / f"eval-{point}.json"
+    if not path.is_file():
+        return None
+    try:
+        records = json.loads(path.read_text())
+    except ValueError:
+        return None
+    return records if isinstance(records, list) else None
+
+
+def last_point(res: dict[str, Any]) -> int | None:
+    """A cell's last evaluation point, or None when it has none."""
+    points = [int(k) for k in (res.get("evals") or {})]
+    return max(points) if points else None
 
 
 def posture_time(metrics: Path) -> dict[str, Any] | None:
@@ -153,9 +171,8 @@ def posture_time(metrics: Path) -> dict[str, Any] | None:
 def eval_targets(res: dict[str, Any]) -> dict[str, int] | None:
     """The go-to target state of each named posture, as the cell's last evaluation used it (its
     ``targets``), or None where the cell has no evaluation that kept them."""
-    evals = res.get("evals") or {}
-    points = sorted((int(k) for k in evals), reverse=True)
-    targets = (evals[str(points[0])].get("targets") if points else None) or None
+    p = last_point(res)
+    targets = res["evals"][str(p)].get("targets") if p is not None else None
     return {k: int(v) for k, v in targets.items()} if targets else None
 
 
@@ -164,13 +181,9 @@ def failed_moves(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
     from its eval-P.json records (their ``steps``: start state, goal, posture sent, state landed
     in), counted per (start, goal, posture sent) with how each ended: in its goal, where it
     started, or elsewhere. None for records without steps (evaluated before they were kept)."""
-    points = sorted(int(k) for k in (res.get("evals") or {}))
-    path = cell_dir / f"eval-{points[-1]}.json" if points else None
-    if path is None or not path.is_file():
-        return None
-    try:
-        records = json.loads(path.read_text())
-    except ValueError:
+    p = last_point(res)
+    records = eval_records(cell_dir, p) if p is not None else None
+    if records is None:
         return None
     failed = [r for r in records if isinstance(r, dict) and "direction" in r and not r["direction"].startswith("roll")
               and not r.get("success", True)]
@@ -777,14 +790,21 @@ def _failure_split(per: dict[str, dict[str, int]], key: str) -> str:
                      for name, v in per.items() if v["trials"] > v["successes"])
 
 
+def _last_point_totals(settings: list[SettingData], results: dict[str, Any], field: str,
+                       key: str) -> Iterator[tuple[SettingData, dict[str, dict[str, int]], dict[str, int]]]:
+    """Each training setting's ``_last_point_counts`` of ``field`` (those that have any), kept in
+    ``results[setting][key]`` as it is yielded."""
+    for sd in (s for s in settings if s.is_train and s.cells):
+        p, per, tot = _last_point_counts(sd, field)
+        if per:
+            results.setdefault(sd.name, {})[key] = {"point": p, "directions": per, "total": tot}
+            yield sd, per, tot
+
+
 def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
     """Go-tos split by what the brain believed when each started (records that keep it)."""
     rows = []
-    for sd in (s for s in settings if s.is_train and s.cells):
-        p, per, tot = _last_point_counts(sd, "believed")
-        if not per:
-            continue
-        results.setdefault(sd.name, {})["belief"] = {"point": p, "directions": per, "total": tot}
+    for sd, per, tot in _last_point_totals(settings, results, "believed", "belief"):
         n, b = tot["trials"], tot["believed"]
         ok_b = b - tot["failed_believed"]
         ok_n = tot["successes"] - ok_b
@@ -809,11 +829,7 @@ def belief_section(settings: list[SettingData], results: dict[str, Any]) -> list
 def left_goal_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
     """Failed go-tos split by whether the body passed through the goal posture on the way."""
     rows = []
-    for sd in (s for s in settings if s.is_train and s.cells):
-        p, per, tot = _last_point_counts(sd, "failed_left_goal")
-        if not per:
-            continue
-        results.setdefault(sd.name, {})["left_goal"] = {"point": p, "directions": per, "total": tot}
+    for sd, per, tot in _last_point_totals(settings, results, "failed_left_goal", "left_goal"):
         fails = tot["trials"] - tot["successes"]
         left = tot["failed_left_goal"]
         detail = _failure_split(per, "failed_left_goal")
