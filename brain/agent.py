@@ -44,6 +44,11 @@ class AgentConfig:
     goto_min_p: float = 0.25  # believed reachable when the greedy path succeeds with at least this
     goto_widen: bool = False  # G1: each failed go-to attempt at s->g doubles that attempt's search radius (max 1)
     goto_retry: bool = False  # G2: go-to plans a failed attempt as a retry from s_i (L6b's Q), learning unchanged
+    # G3 (beyond the thesis; measured need: `curiosom evaluate --trace` shows a go-to repeating one
+    # failing cycle of attempts until its step limit, because its plan is made once on the frozen
+    # P_SA): each go-to attempt's outcome is added to that go-to's own copy of the attempt's
+    # counts, and the plan is solved again. The brain's planner, hyperSOM and learning are unchanged.
+    goto_adapt: bool = False
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -127,6 +132,8 @@ class AgentConfig:
             ("radius_scale", math.isfinite(self.radius_scale) and self.radius_scale > 0, "finite and > 0"),
             ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
              "False with transition_model 'full' (the full model plans where failures lead)"),
+            ("goto_adapt", not (self.goto_adapt and self.transition_model == "full"),
+             "False with transition_model 'full' (G3 adapts the success model's P_SA)"),
         ]
         for name, ok, what in checks:
             if not ok:
@@ -311,6 +318,11 @@ class Agent:
                 fails = self.goto_state.setdefault("_fails", {})  # a checkpoint from before G1 has none
                 key = f"{prev}>{goal}"  # a string: the go-to state is saved as JSON
                 fails[key] = fails.get(key, 0) + 1
+            if attempt_mode == "goto" and kind != "settle" and self.goto_state is not None and self.config.goto_adapt:
+                seen = self.goto_state.setdefault("_adapt", {})  # G3: [successes, failures] per attempt
+                key = f"{prev}>{goal}"
+                wins, losses = seen.get(key, [0, 0])
+                seen[key] = [wins + int(success), losses + int(not success)]
         else:
             attempt_mode = "learn"
         if kind == "settle":
@@ -348,6 +360,11 @@ class Agent:
         goto_info = None
         if self.goto_state is not None:
             goto_info = self._goto_progress(s_c, attempt_mode)
+            if self.goto_state is not None and self.config.goto_adapt and attempt_mode == "goto" and kind != "settle":
+                # G3: plan the rest of this go-to on P_SA with its own attempts counted
+                gs = self.goto_state
+                self._goto_q, reach = self.goto_plan(gs["target"], gs["max_steps"] - gs["steps"])
+                gs["_reach"] = reach.tolist()
         mode = "goto" if self.goto_state is not None else "learn"
         # With edge_use "goto" a go-to arrival is left from x_{A->B} itself: that posture is one
         # the body arrived in B with, and learning (the thesis's) never settles either.
@@ -461,13 +478,30 @@ class Agent:
         """The go-to policy's Q toward ``target`` (section 3.2.5, with G2's retries if on) and, per
         state, the probability that following it greedily reaches the target within ``steps``
         attempts (default ``goto_max_steps``) on the P_SA of now. Changes nothing."""
-        q = self._goto_q_toward(int(target))
+        p = self.goto_p()
+        q = self._goto_q_toward(int(target), p)
         horizon = self.config.goto_max_steps if steps is None else steps
-        return q, self.planner.reach_probability(int(target), q, horizon=horizon)
+        return q, self.planner.reach_probability(int(target), q, horizon=horizon, p=p)
 
-    def _goto_q_toward(self, target: int) -> np.ndarray:
-        """Q of the go-to reward toward ``target`` (section 3.2.5; G2's retries if on)."""
-        return self.planner.goto_values(target, retry=self.config.goto_retry)[1]
+    def goto_p(self) -> np.ndarray | None:
+        """G3: P_SA with the go-to under way's own attempts added to each attempt's counts,
+        (succ + wins) / (succ + fail + wins + losses); None (the learned P_SA) otherwise."""
+        seen = (self.goto_state or {}).get("_adapt") if self.config.goto_adapt else None
+        if not seen:
+            return None
+        pl = self.planner
+        p = pl.p_success()
+        for key, (wins, losses) in seen.items():
+            s, g = (int(v) for v in key.split(">"))
+            e = self.space.edge(s, g)
+            if e is not None:
+                p[e] = (pl.succ[e] + wins) / (pl.succ[e] + pl.fail[e] + wins + losses)
+        return p
+
+    def _goto_q_toward(self, target: int, p: np.ndarray | None = None) -> np.ndarray:
+        """Q of the go-to reward toward ``target`` (section 3.2.5; G2's retries if on; on P_SA
+        ``p`` instead of the learned one if given, as G3 does)."""
+        return self.planner.goto_values(target, retry=self.config.goto_retry, p=p)[1]
 
     def stop_goto(self) -> None:
         """Cancel a go-to; learning resumes with the next step."""

@@ -18,7 +18,7 @@ THESIS: dict[str, Any] = {
     "edge_postures": False, "edge_threshold": 1.0, "edge_use": "both", "edge_x": "mean", "edge_hindsight": False, "sa_mass": False, "decay_start": False,
     "ts_init": "once", "fail_value": "none", "train_x": "present", "train_on": "all", "node_x": "mean", "freeze_every": 0, "freeze_for": 0,
     "radius_scale": 1.0, "rehearse_every": 0, "rehearse_for": 0,
-    "goto_widen": False, "goto_retry": False,
+    "goto_widen": False, "goto_retry": False, "goto_adapt": False,
 }
 EXTENSION_CHOOSERS = ("mass", "conn")
 # Chosen on seeds 0-9 (docs/experiments/learner-ablation, learner-combo) by a rule fixed

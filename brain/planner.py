@@ -270,16 +270,17 @@ class Planner:
         acc = np.bincount(self.fo_edge, weights=self.fo_cnt * v[self.fo_dst], minlength=len(tot))
         return np.divide(acc, tot, out=np.zeros_like(acc), where=tot > 0)
 
-    def solve(self, reward: np.ndarray, v0: np.ndarray,
-              fail_value: str | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    def solve(self, reward: np.ndarray, v0: np.ndarray, fail_value: str | None = None,
+              p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
         """Value iteration on eq 2.2, warm-started from v0.
 
         Q(s_i, s_g) = P(s_i, s_g) (R(s_i, s_g) + gamma V(s_g)): a failure contributes nothing in
         the success/failure model (as in the author's later code); the full model adds
         gamma * sum_f P(s_i, s_g, s_f) V(s_f) over where failures actually led.
         V(s) = max over allowed actions of Q(s, a) (eq 2.3). Each sweep costs O(M).
+        ``p`` replaces the learned P(s_i, s_g) (G3's go-to; the success model only).
         """
-        p = self.p_success()
+        p = self.p_success() if p is None else p
         allowed = self.init
         stay = self.model == "success" and (fail_value or self.fail_value) == "stay"
         full = self.model == "full"
@@ -335,19 +336,23 @@ class Planner:
         pick = best[0] if len(best) == 1 else best[rng.integers(len(best))]
         return int(self.dst[acts[pick]])
 
-    def goto_values(self, target: int, retry: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def goto_values(self, target: int, retry: bool = False,
+                    p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Section 3.2.5: the only reward is arriving at the target; P is the learned P_SA.
 
         ``retry`` (G2): a failed attempt keeps gamma V(s_i), as L6b's ``fail_value="stay"``,
         for this plan only: the go-to values a transition with the retries it may take.
+        ``p`` (G3): plan on these success probabilities instead of the learned P_SA.
         """
         reward = (self.dst == target).astype(float)
-        v, q, _ = self.solve(reward, np.zeros(self.space.n), fail_value="stay" if retry else None)
+        v, q, _ = self.solve(reward, np.zeros(self.space.n), fail_value="stay" if retry else None, p=p)
         return v, q
 
-    def reach_probability(self, target: int, q: np.ndarray, horizon: int) -> np.ndarray:
-        """Probability that the greedy go-to policy succeeds at every step until the target."""
-        p = self.p_success()
+    def reach_probability(self, target: int, q: np.ndarray, horizon: int,
+                          p: np.ndarray | None = None) -> np.ndarray:
+        """Probability that the greedy go-to policy succeeds at every step until the target
+        (on the success probabilities ``p``, default the learned P_SA)."""
+        p = self.p_success() if p is None else p
         n = self.space.n
         choice = np.zeros(n, dtype=np.int64)
         qm = np.where(self.init, q, -np.inf)

@@ -219,17 +219,19 @@ def sent_kind(agent: Agent) -> str:
 def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
     greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, or L1's
-    second step "settle"), the attempt's success probability P_SA (None for a settle, which is
-    no attempt), the goal node's mass and the edge's, and GetTarget's search radius (None when
+    second step "settle"), the attempt's success probability P_SA the plan used (G3's go-to copy
+    when on; None for a settle, which is no attempt), the goal node's mass and the edge's, and GetTarget's search radius (None when
     go-to sends the posture itself, as a settle always does)."""
     s, g = int(res.state), int(res.next_goal)
     e = agent.space.edge(s, g)
     kind = sent_kind(agent)
+    p = agent.goto_p()
+    p = agent.planner.p_success() if p is None else p
     m = float(agent.edges.m[e]) if kind == "edge" and e is not None else float(agent.som.m[g])
     radius = (search_radius(m, agent.radius_widen(s, g, goto=True))
               if agent.config.goto_explore and kind != "settle" else None)
     return {"state": s, "goal": g, "sent": kind,
-            "p_sa": None if e is None or kind == "settle" else float(agent.planner.p_success()[e]),
+            "p_sa": None if e is None or kind == "settle" else float(p[e]),
             "m_goal": float(agent.som.m[g]),
             "m_edge": None if agent.edges is None or e is None else float(agent.edges.m[e]),
             "radius": radius}
@@ -238,7 +240,8 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- loading
 # The names of go-to settings an evaluation may use instead of the brain's own: `curiosom
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
-GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True)}
+GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
+              "adapt": ("goto_adapt", True)}
 GOTO_OVERRIDES = tuple(f for f, _ in GOTO_FLAGS.values())  # AgentConfig fields that only go-to reads
 
 
@@ -656,6 +659,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="G1: each failed go-to attempt at s->g doubles that attempt's search radius (goto_widen=True)")
     p.add_argument("--goto-retry", action="store_true",
                    help="G2: go-to plans a failed attempt as a retry from where it started (goto_retry=True)")
+    p.add_argument("--goto-adapt", action="store_true",
+                   help="G3: each go-to attempt's outcome is counted in that go-to's own P_SA and the plan "
+                        "solved again (goto_adapt=True)")
     p.add_argument("--trace", metavar="TEST[:TRIAL]",
                    help="play one trial of one test (right, left, belly, cw, ccw, sitting; trial 0 unless "
                         "given) as the evaluation plays it, and print every go-to move: state, goal, the "

@@ -96,6 +96,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="G1: a failed go-to attempt doubles the search radius of its retry")
     g.add_argument("--goto-retry", action="store_true", default=None,
                    help="G2: go-to plans a failed attempt as a retry from where it started (learning unchanged)")
+    g.add_argument("--goto-adapt", action="store_true", default=None,
+                   help="G3: a go-to counts its own attempts in its copy of P_SA and plans again after each "
+                        "(learning unchanged)")
 
 
 # The thesis's numeric parameters (section 3.2.1; the defaults are Experiment 1's values, which the
