@@ -190,6 +190,10 @@ def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkey
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
     assert d["goto_retry"] is True and d["goto_widen"] is False
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "2", "--goto-adapt", "--json")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert d["goto_adapt"] is True and d["goto_retry"] is False
     with pytest.raises(ev.CliError, match="not a go-to setting: lam"):
         ev.evaluate_run(bioloid_run, trials=1, goto={"lam": 0.5})
 

@@ -94,6 +94,7 @@ def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     assert merged == {**PRESETS["extended"], "chooser": "ra"}  # the flags win over [agent]
     assert learner_options(_parse("--decay-start")) == {"decay_start": True}
     assert learner_options(_parse("--goto-retry")) == {"goto_retry": True}
+    assert learner_options(_parse("--goto-adapt")) == {"goto_adapt": True}
     assert learner_options(_parse("--train-x", "goal")) == {"train_x": "goal"}
     with pytest.raises(SystemExit):
         _parse("--train-x", "target")

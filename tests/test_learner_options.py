@@ -572,6 +572,77 @@ def test_goto_retry_is_refused_with_the_full_model():
         AgentConfig(goto_retry=True, transition_model="full")
 
 
+# -- G3: a go-to that counts its own attempts --------------------------------------------------
+def _g3_world(adapt: bool) -> tuple[Agent, int, int]:
+    """From 12 to a neighbour t: directly at P = 3/5, known from few attempts, or through m at
+    P = 1 then 0.5 (gamma * 0.5 = 0.45). Every other transition is known to fail."""
+    cfg = AgentConfig(dim_x=3, goto_adapt=adapt)
+    a = agent_at(cfg, 12)
+    sp, pl = a.space, a.planner
+    t = int(pl.dst[sp.actions(12)[0]])
+    m = next(int(pl.dst[e]) for e in sp.actions(12) if int(pl.dst[e]) not in (t, 12)
+             and any(int(pl.dst[f]) == t for f in sp.actions(int(pl.dst[e]))))
+    pl.init[:], pl.succ[:], pl.fail[:] = True, 0.0, 20.0
+    for (s, g), (k, n) in {(12, t): (3, 2), (12, m): (20, 0), (m, t): (10, 10)}.items():
+        e = sp.edge(s, g)
+        pl.succ[e], pl.fail[e] = float(k), float(n)
+    a.visits[t] = 1
+    a.pending = None
+    return a, t, m
+
+
+@pytest.mark.parametrize("adapt", [False, True])
+def test_goto_adapt_counts_the_go_tos_failures_and_plans_again(adapt):
+    a, t, m = _g3_world(adapt)
+    sp, pl = a.space, a.planner
+    before = {k: v.copy() for k, v in pl.arrays().items()}
+    a.start_goto(t, max_steps=10)
+    res = a.step(np.zeros(3), sp.g[12])
+    assert res.next_goal == t  # 0.6 directly beats 0.45 round
+    goals = []
+    for _ in range(2):  # the body stays in 12: two failures of 12 -> t
+        res = a.step(np.zeros(3), sp.g[12])
+        goals.append(res.next_goal)
+    e = sp.edge(12, t)
+    if adapt:
+        assert a.goto_state["_adapt"] == {f"12>{t}": [0, 2]}
+        assert a.goto_p()[e] == pytest.approx(3 / 7)
+        # after one failure 3/6 = 0.5 still beats 0.45; after two 3/7 does not: the plan goes round
+        assert goals == [t, m]
+        assert np.array_equal(a._goto_q, pl.goto_values(t, p=a.goto_p())[1])
+        assert a.goto_info(12)["p_reach"] == pytest.approx(a.goto_plan(t, 8)[1][12])
+    else:
+        assert "_adapt" not in a.goto_state and a.goto_p() is None
+        assert goals == [t, t]
+    # the brain's own planner learnt nothing from the go-to
+    for k, v in pl.arrays().items():
+        assert np.array_equal(v, before[k]), k
+    header, arrays = a.to_state()  # the go-to's counts are in the checkpoint and continue it
+    b = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    assert b.goto_state == a.goto_state
+    for _ in range(3):
+        ra, rb = a.step(np.zeros(3), sp.g[12]), b.step(np.zeros(3), sp.g[12])
+        assert ra.next_goal == rb.next_goal and np.array_equal(ra.x_target, rb.x_target)
+
+
+def test_goto_adapt_starts_every_go_to_from_the_learned_p_sa():
+    a, t, m = _g3_world(True)
+    sp = a.space
+    a.start_goto(t, max_steps=3)
+    for _ in range(4):  # three failures end the go-to at its limit
+        a.step(np.zeros(3), sp.g[12])
+    assert a.goto_state is None
+    a.pending = None
+    a.start_goto(t, max_steps=3)
+    assert a.goto_p() is None
+    assert a.step(np.zeros(3), sp.g[12]).next_goal == t
+
+
+def test_goto_adapt_is_refused_with_the_full_model():
+    with pytest.raises(ValueError, match="goto_adapt"):
+        AgentConfig(goto_adapt=True, transition_model="full")
+
+
 # -- L9: freeze the hyperSOM in periods (section 6.2.7) --------------------------------------
 def _snapshots(agent: Agent, steps: int) -> list[tuple[bool, bool, bool]]:
     """Per step: whether it was in a frozen period, whether the map changed, whether the planner did."""
