@@ -5,6 +5,8 @@
 - ``GET /api/runs``: the current run and the runs ``--fresh`` moved to ``DATA_DIR/archive/``.
 - ``GET /api/runs/{name}/metrics``: one run's metrics, paged like ``/api/metrics``.
 - ``GET /api/export/metrics?format=csv|jsonl&run=``: a whole run's iterations as one download.
+- ``GET /api/attempts?run=&limit=``: the last attempts (from, aimed at, where it ended, success,
+  learn or go-to), newest first: the dashboard's *Recent attempts* after a reload.
 - ``GET /api/goto/preview``: what a go-to would start with (target, p(reach)) without starting it.
 - ``POST /api/speed`` (token): the simulator's pace, ``{"speed": 4}`` or ``{"speed": "fast"}``.
 - ``GET /api/experiments``: the ``curiosom experiment`` output directories given with
@@ -351,6 +353,19 @@ async def events(runtime: RuntimeDep, run: str = Query(CURRENT, description="run
     following page (None at the end)."""
     out = await asyncio.to_thread(_events, _run_dir(runtime, run) / DB_NAME, before, limit)
     return {"events": out, "next": out[-1]["id"] if len(out) == limit else None}
+
+
+@router.get("/attempts")
+async def attempts(runtime: RuntimeDep, run: str = Query(CURRENT, description="run name from /api/runs"),
+                   limit: int = Query(80, ge=1, le=2000)) -> dict[str, Any]:
+    """The run's last ``limit`` iterations as attempts, newest first: ``prev_state`` -> ``goal``
+    ended in ``state`` (``success`` None for a move that was no attempt, such as the first)."""
+    rows = await asyncio.to_thread(
+        _query, _run_dir(runtime, run) / DB_NAME,
+        "SELECT iteration, s_i, s_g, s_f, success, mode FROM iterations ORDER BY iteration DESC LIMIT ?", (limit,))
+    return {"run": run, "attempts": [
+        {"iteration": r["iteration"], "prev_state": r["s_i"], "goal": r["s_g"], "state": r["s_f"],
+         "success": None if r["success"] is None else bool(r["success"]), "mode": r["mode"]} for r in rows]}
 
 
 @router.get("/runs")

@@ -74,6 +74,27 @@ def test_events_are_paged_newest_first(runs) -> None:
     assert client.get("/api/events", params={"limit": 0}).status_code == 422
 
 
+def test_attempts_are_the_logs_last_iterations_newest_first(runs) -> None:
+    client, runtime = runs
+    got = client.get("/api/attempts", params={"limit": 3}).json()
+    assert got["run"] == "current" and len(got["attempts"]) == 3
+    its = [a["iteration"] for a in got["attempts"]]
+    assert its == sorted(its, reverse=True) and its[0] == runtime.iteration
+    rows = {int(r["iteration"]): r for r in csv.DictReader(io.StringIO(client.get("/api/export/metrics").text))}
+    for a in got["attempts"]:
+        r = rows[a["iteration"]]
+        logged = [None if r[k] == "" else int(r[k]) for k in ("s_i", "s_g", "s_f")]
+        assert [a["prev_state"], a["goal"], a["state"]] == logged and a["mode"] == r["mode"]
+        # a move after a resume or the first one is no attempt (the E-stop above makes one here)
+        assert a["success"] == (None if a["goal"] is None else a["state"] == a["goal"])
+    first = client.get("/api/attempts", params={"limit": 2000}).json()["attempts"][-1]
+    assert first["iteration"] == 1 and first["success"] is None and first["prev_state"] is None
+    old = client.get("/api/runs").json()["runs"][1]["name"]
+    assert client.get("/api/attempts", params={"run": old}).json()["attempts"][0]["iteration"] >= 6
+    assert client.get("/api/attempts", params={"limit": 0}).status_code == 422
+    assert client.get("/api/attempts", params={"run": "nope"}).status_code == 404
+
+
 def test_export_has_every_iteration_as_csv_and_jsonl(runs, monkeypatch) -> None:
     import server.api_history as h
 

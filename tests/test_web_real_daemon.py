@@ -99,6 +99,24 @@ def test_real_daemon_pause_goto_and_resume(page, real):
     assert [e for e in page.errors if "409" not in e] == []
 
 
+def test_recent_attempts_are_filled_from_the_log_after_a_reload(page, real):
+    """Paused, no iteration comes over the socket: a reloaded page still lists the last attempts,
+    newest first, as the run's log holds them."""
+    open_live(page, real.url, REAL_TOKEN, min_iteration=4)
+    page.click("#btn-pause")
+    page.wait_for_function("document.body.dataset.mode === 'paused'", timeout=5000)
+    assert wait_until(lambda: real.runtime.status()["phase"] == "idle", timeout=10)
+    n = real.runtime.iteration
+    page.reload()
+    page.wait_for_function("document.body.dataset.conn === 'live'", timeout=15000)
+    page.wait_for_function("n => document.querySelectorAll('#events li').length >= n", arg=min(n, 4), timeout=10000)
+    its = [int(v) for v in page.eval_on_selector_all("#events li", "els => els.map(e => e.dataset.it)")]
+    assert its[0] == n and its == sorted(its, reverse=True) and len(its) == min(n, 80)
+    first = page.locator("#events li").first.inner_text()
+    assert "→" in first and ("learn" in first or "goto" in first)
+    assert page.errors == []
+
+
 def test_real_daemon_asks_for_the_token(page, real):
     open_live(page, real.url, token=None)
     page.click("#btn-checkpoint")

@@ -239,6 +239,7 @@ class FakeDaemon:
         self.goal = 1 % self.n
         self.goto: dict[str, Any] | None = None
         self.metrics: list[dict[str, Any]] = []
+        self.attempts: list[dict[str, Any]] = []  # /api/attempts, as the run log holds them
         self.posts: list[dict[str, Any]] = []  # {path, body, auth}
         self.metric_queries: list[int] = []
         self.ws_tokens: list[str | None] = []
@@ -311,6 +312,8 @@ class FakeDaemon:
                    "reward_s": float(self.rng.exponential(1.0 / (1 + 0.05 * self.iteration))),
                    "reward_sa": float(self.rng.exponential(0.5 / (1 + 0.05 * self.iteration))), "reward": 0.0}
             self.metrics.append(met)
+            self.attempts.append({"iteration": self.iteration, "prev_state": prev, "goal": tried, "state": self.state,
+                                  "success": success, "mode": "goto" if self.goto else "learn"})
             return {"type": "iteration", "iteration": self.iteration, "state": self.state, "prev_state": prev,
                     "goal": tried, "next_goal": self.goal, "success": success,
                     "mode": self.mode, "attempt_mode": "goto" if self.goto else "learn",
@@ -472,6 +475,10 @@ class FakeDaemon:
         async def skills() -> dict[str, Any]:
             return {"iteration": daemon.iteration, "max_steps": daemon.goto_max_steps, "states": {},
                     "tests": daemon.skills}
+
+        @app.get("/api/attempts")
+        async def attempts(limit: int = 80) -> dict[str, Any]:
+            return {"run": "current", "attempts": daemon.attempts[::-1][:limit]}
 
         @app.get("/api/events")
         async def events(limit: int = 200) -> dict[str, Any]:

@@ -17,7 +17,7 @@ import { wire } from "./controls.js";
 import { wirePanels } from "./panels.js";
 import { MapView, liveLayer, prepareGeometry, tiltPoint } from "./maps.js";
 import { $, MAX_METRICS, S, SNAPSHOT_AT, TRAIL_MS, el, isNum, toast } from "./state.js";
-import { addEvent, loadConfig, noteIteration, pollStatus, refreshSide, renderStatus, renderStrip, setMode } from "./status.js";
+import { addEvent, loadAttempts, loadConfig, noteIteration, pollStatus, refreshSide, renderStatus, renderStrip, setMode } from "./status.js";
 
 // ------------------------------------------------------------------ rendering loop
 let maps = [];
@@ -132,6 +132,7 @@ export function handleMessage(msg) {
       setMaps(msg.maps, msg.status ? msg.status.iteration : null);
       resetCatchUp();
       catchUp();
+      loadAttempts();
       break;
     case "iteration":
       if (S.liveFrom === null) {

@@ -153,17 +153,42 @@ export function renderRobot(robot) {
     dl.appendChild(el("dd", { title: v, class: cls }, v));
   }
 }
-export function addEvent(msg) {
+export function addEvent(msg, older = false) {
   const ol = $("#events");
   const li = el("li");
+  li.dataset.it = String(msg.iteration);
   li.appendChild(el("span", { class: "it" }, String(msg.iteration)));
   li.appendChild(el("span", {}, `${msg.prev_state ?? "?"} → ${msg.goal ?? "?"}`));
-  li.appendChild(el("span", { class: msg.success ? "ok" : "fail" }, msg.success ? "✓ reached" : `✗ at ${msg.state ?? "?"}`));
+  // success is null for a move that was no attempt (the first one, or L1's settle step)
+  const res = msg.success === true ? ["ok", "✓ reached"] : msg.success === false
+    ? ["fail", `✗ at ${msg.state ?? "?"}`] : ["md", `at ${msg.state ?? "?"}`];
+  li.appendChild(el("span", { class: res[0] }, res[1]));
   // The brain's mode of that attempt (learn/goto) when the daemon sends it.
   const md = msg.attempt_mode || msg.mode;
   if (md) li.appendChild(el("span", { class: "md" }, String(md)));
-  ol.insertBefore(li, ol.firstChild);
+  if (older) ol.appendChild(li);
+  else ol.insertBefore(li, ol.firstChild);
   while (ol.children.length > MAX_EVENTS) ol.removeChild(ol.lastChild);
+}
+// After a (re)load the list would be empty until the next iteration, and stay so while the
+// daemon is paused; after a reconnect it would miss what happened meanwhile. So each hello
+// rebuilds it from the run's log (GET /api/attempts), keeping live ones newer than the log.
+export async function loadAttempts() {
+  let res;
+  try {
+    res = await api("GET", `api/attempts?limit=${MAX_EVENTS}`);
+  } catch (e) {
+    return; // the live ones still come; the history is a convenience
+  }
+  const rows = ((res && res.attempts) || []).filter((a) => a && isNum(a.iteration));
+  if (!rows.length) return;
+  const ol = $("#events");
+  const newest = rows[0].iteration;
+  for (const li of [...ol.children]) if (!(Number(li.dataset.it) > newest)) li.remove();
+  for (const a of rows) {
+    if (ol.children.length >= MAX_EVENTS) break;
+    addEvent(a, true);
+  }
 }
 
 // ------------------------------------------------------------------ status strip
