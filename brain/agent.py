@@ -359,12 +359,8 @@ class Agent:
         self.last_state = s_c
         goto_info = None
         if self.goto_state is not None:
-            goto_info = self._goto_progress(s_c, attempt_mode)
-            if self.goto_state is not None and self.config.goto_adapt and attempt_mode == "goto" and kind != "settle":
-                # G3: plan the rest of this go-to on P_SA with its own attempts counted
-                gs = self.goto_state
-                self._goto_q, reach = self.goto_plan(gs["target"], gs["max_steps"] - gs["steps"])
-                gs["_reach"] = reach.tolist()
+            replan = self.config.goto_adapt and attempt_mode == "goto" and kind != "settle"
+            goto_info = self._goto_progress(s_c, attempt_mode, replan)
         mode = "goto" if self.goto_state is not None else "learn"
         # With edge_use "goto" a go-to arrival is left from x_{A->B} itself: that posture is one
         # the body arrived in B with, and learning (the thesis's) never settles either.
@@ -515,11 +511,15 @@ class Agent:
         gs = self.goto_state
         s = self.last_state if state is None else state
         p = float(gs["_reach"][s]) if s is not None else 0.0
+        # The plan from here if every attempt succeeds: [[s, g, P_SA], ...] (the dashboard draws it)
+        route = [] if s is None or self._goto_q is None or gs["done"] else [
+            [a, b, pr] for a, b, pr in self.planner.greedy_route(
+                gs["target"], self._goto_q, int(s), gs["max_steps"] - gs["steps"], p=self.goto_p())]
         return {"target": gs["target"], "steps": gs["steps"], "max_steps": gs["max_steps"],
                 "reached": gs["reached"], "done": gs["done"], "p_reach": p,
-                "reachable": bool(gs["visited"] and p >= self.config.goto_min_p)}
+                "reachable": bool(gs["visited"] and p >= self.config.goto_min_p), "route": route}
 
-    def _goto_progress(self, s_c: int, attempt_mode: str) -> dict[str, Any] | None:
+    def _goto_progress(self, s_c: int, attempt_mode: str, replan: bool = False) -> dict[str, Any] | None:
         gs = self.goto_state
         assert gs is not None
         if attempt_mode == "goto":
@@ -528,6 +528,9 @@ class Agent:
             gs["reached"] = gs["done"] = True
         elif gs["steps"] >= gs["max_steps"]:
             gs["done"] = True
+        elif replan:  # G3: plan the rest of this go-to on P_SA with its own attempts counted
+            self._goto_q, reach = self.goto_plan(gs["target"], gs["max_steps"] - gs["steps"])
+            gs["_reach"] = reach.tolist()
         info = self.goto_info(s_c)
         if gs["done"]:
             self.stop_goto()

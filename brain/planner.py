@@ -367,6 +367,31 @@ class Planner:
             reach = new
         return reach
 
+    def greedy_route(self, target: int, q: np.ndarray, start: int, horizon: int,
+                     p: np.ndarray | None = None) -> list[tuple[int, int, float]]:
+        """The attempts the greedy go-to policy plans from ``start`` if every one succeeds, as
+        reach_probability follows it: (s, g, P(s, g)) per step, up to the target, at most
+        ``horizon`` steps. It ends early where no action has any value (no route known) or
+        where the next goal is a state already on the route (the plan would circle)."""
+        p = self.p_success() if p is None else p
+        qm = np.where(self.init, q, -np.inf)
+        route: list[tuple[int, int, float]] = []
+        s, seen = int(start), {int(start)}
+        for _ in range(max(0, int(horizon))):
+            if s == target:
+                break
+            acts = self.space.actions(s)
+            a = int(acts[int(np.argmax(qm[acts]))])
+            if not qm[a] > 0.0:
+                break
+            g = int(self.dst[a])
+            route.append((s, g, float(p[a])))
+            if g in seen:
+                break
+            seen.add(g)
+            s = g
+        return route
+
     # -- metrics -----------------------------------------------------------------------------
     @property
     def visited_sa(self) -> int:

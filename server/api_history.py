@@ -424,8 +424,9 @@ async def export_metrics(runtime: RuntimeDep, format: Literal["csv", "jsonl"] = 
 @router.get("/goto/preview")
 async def goto_preview(runtime: RuntimeDep, state: int | None = Query(None, ge=0),
                        posture: Posture | None = None) -> dict[str, Any]:
-    """The target and the probability that the go-to policy reaches it from the current state
-    within the step limit, as ``POST /api/goto`` would start it; nothing is started. Computed on
+    """The target, the probability that the go-to policy reaches it from the current state
+    within the step limit, and its plan from there (``route``, [state, goal, P_SA] per attempt
+    if each succeeds), as ``POST /api/goto`` would start it; nothing is started. Computed on
     the loop because it reads the live brain (a value iteration over the states, milliseconds)."""
     if (state is None) == (posture is None):
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "give exactly one of state, posture")
@@ -437,12 +438,13 @@ async def goto_preview(runtime: RuntimeDep, state: int | None = Query(None, ge=0
     if not 0 <= target < agent.space.n:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"state {target} is outside 0..{agent.space.n - 1}")
     steps = int(agent.config.goto_max_steps)
-    _, reach = agent.goto_plan(target, steps)  # what POST /api/goto would start, G2 included
+    q, reach = agent.goto_plan(target, steps)  # what POST /api/goto would start, G2 included
     here = runtime.state
     p = float(reach[here]) if here is not None else 0.0
     visited = bool(agent.visits[target] > 0)
+    route = [] if here is None else [list(r) for r in agent.planner.greedy_route(target, q, here, steps)]
     return {"target": target, "posture": posture, "from": here, "p_reach": p, "max_steps": steps,
-            "visited": visited, "reachable": bool(visited and p >= agent.config.goto_min_p)}
+            "visited": visited, "reachable": bool(visited and p >= agent.config.goto_min_p), "route": route}
 
 
 @router.get("/skills")

@@ -625,6 +625,36 @@ def test_goto_adapt_counts_the_go_tos_failures_and_plans_again(adapt):
         assert ra.next_goal == rb.next_goal and np.array_equal(ra.x_target, rb.x_target)
 
 
+def test_goto_info_shows_the_plan_and_it_changes_as_g3_counts_failures():
+    """goto_info's route is the greedy plan from the current state if each attempt succeeds:
+    first 12 -> t directly; with G3 after two failures, 12 -> m -> t."""
+    a, t, m = _g3_world(True)
+    sp = a.space
+    a.start_goto(t, max_steps=10)
+    res = a.step(np.zeros(3), sp.g[12])
+    e = sp.edge(12, t)
+    assert res.goto["route"] == [[12, t, pytest.approx(0.6)]]
+    for _ in range(2):
+        res = a.step(np.zeros(3), sp.g[12])
+    assert [r[:2] for r in res.goto["route"]] == [[12, m], [m, t]]
+    assert res.goto["route"][1][2] == pytest.approx(0.5) and a.goto_p()[e] == pytest.approx(3 / 7)
+    res = a.step(np.zeros(3), sp.g[t])  # aimed at m, landed in t: the go-to is over
+    assert res.goto["reached"] and res.goto["route"] == []
+
+
+def test_greedy_route_stops_where_no_route_is_known_or_it_would_circle():
+    space = make_space("5x5", 1)
+    pl = Planner(space)
+    pl.init[:], pl.succ[:], pl.fail[:] = True, 0.0, 20.0  # nothing ever succeeds: no value anywhere
+    _, q = pl.goto_values(24)
+    assert pl.greedy_route(24, q, 0, 30) == []
+    # a hand-made Q whose greedy choice goes 0 -> 1 -> 0: the route ends where it would circle
+    q = np.full(space.m, 0.0)
+    q[space.edge(0, 1)], q[space.edge(1, 0)] = 0.5, 0.5
+    assert [r[:2] for r in pl.greedy_route(24, q, 0, 30)] == [(0, 1), (1, 0)]
+    assert [r[:2] for r in pl.greedy_route(24, q, 0, 1)] == [(0, 1)]  # the horizon
+
+
 def test_goto_adapt_starts_every_go_to_from_the_learned_p_sa():
     a, t, m = _g3_world(True)
     sp = a.space

@@ -119,7 +119,14 @@ def test_goto_preview_starts_nothing(runs) -> None:
     pv = client.get("/api/goto/preview", params={"posture": "back"}).json()
     assert 0 <= pv["target"] < 25 and 0.0 <= pv["p_reach"] <= 1.0 and pv["max_steps"] >= 1
     here = client.get("/api/goto/preview", params={"state": runtime.state}).json()
-    assert here["target"] == runtime.state and here["visited"] is True
+    assert here["target"] == runtime.state and here["visited"] is True and here["route"] == []
+    # the plan is the planner's greedy route from where the body is, chained state to state
+    far = client.get("/api/goto/preview", params={"state": (runtime.state + 12) % 25}).json()
+    q, _ = runtime.agent.goto_plan(far["target"], far["max_steps"])
+    want = runtime.agent.planner.greedy_route(far["target"], q, runtime.state, far["max_steps"])
+    assert far["route"] == [list(r) for r in want]
+    for (a, b, _), (c, _, _) in zip(far["route"], far["route"][1:]):
+        assert b == c
     after = client.get("/api/status").json()
     assert after["mode"] == before["mode"] == "paused" and after["goto"] == before["goto"]
     assert client.get("/api/goto/preview", params={"state": 99}).status_code == 422

@@ -146,6 +146,29 @@ def test_clicking_a_cell_starts_a_goto(page, daemon):
     assert page.errors == []
 
 
+def test_a_running_go_to_shows_its_plan_on_both_maps(page, daemon):
+    open_live(page, daemon)
+    a, b = (next(s["index"] for s in CART["states"] if s["k"][:2] == k) for k in ([1, 3], [2, 3]))
+    # a target the body is not in (the fake's failed go-to attempts never land on it)
+    target = next(s["index"] for s in CART["states"] if s["k"][:2] in ([3, 3], [4, 4]) and s["index"] != daemon.state)
+    daemon.p_reach = {target: 0.3}
+    daemon.goto_step_success = 0.0
+    daemon.goto_max_steps = 100000
+    daemon.goto_route = [[a, b, 0.6], [b, target, 0.25]]
+    page.evaluate(f"fetch('api/goto', {{method: 'POST', headers: {{'Content-Type': 'application/json', "
+                  f"Authorization: 'Bearer {TOKEN}'}}, body: JSON.stringify({{state: {target}}})}})")
+    page.wait_for_function("document.body.dataset.mode === 'goto'", timeout=15000)
+    want = f"{a}>{b} {b}>{target}"
+    for key in ("mass", "v_s"):
+        page.wait_for_function(f"document.querySelector('figure[data-key={key}]').dataset.route === '{want}'",
+                               timeout=10000)
+    assert f"plan {a} → {b} (60%) → {target} (25%)" in page.locator("#goto-info").inner_text()
+    # once the go-to is over there is no plan to draw
+    daemon.goto["done"] = True
+    page.wait_for_function("document.querySelector('figure[data-key=mass]').dataset.route === ''", timeout=10000)
+    assert page.errors == []
+
+
 def test_pause_stops_the_counter_and_resume_restarts_it(page, daemon):
     open_live(page, daemon, min_iteration=2)
     page.click("#btn-pause")

@@ -240,6 +240,7 @@ class FakeDaemon:
         self.goto: dict[str, Any] | None = None
         self.metrics: list[dict[str, Any]] = []
         self.attempts: list[dict[str, Any]] = []  # /api/attempts, as the run log holds them
+        self.goto_route: list[list[Any]] = []  # a go-to's plan ([state, goal, P_SA] per attempt), when a test sets it
         self.posts: list[dict[str, Any]] = []  # {path, body, auth}
         self.metric_queries: list[int] = []
         self.ws_tokens: list[str | None] = []
@@ -284,8 +285,10 @@ class FakeDaemon:
             else:
                 p_success = 0.6
             success = bool(self.rng.random() < p_success)
-            # a failed attempt ends anywhere but at its goal
+            # a failed attempt ends anywhere but at its goal (and, in a go-to, not at its target)
             self.state = self.goal if success else int((self.goal + self.rng.integers(1, self.n)) % self.n)
+            if not success and self.goto and not self.goto.get("done") and self.state == self.goto["target"]:
+                self.state = int((self.state + 1 + (self.state + 1 == self.goal)) % self.n)
             self.mass[self.state] += 1.0
             self.mass *= 0.995
             self.v_s = 0.9 * self.v_s + 0.1 * self.rng.uniform(0, 1, self.n) / (1 + self.mass)
@@ -396,7 +399,8 @@ class FakeDaemon:
                     p = self.p_reach.get(target, 0.5)
                     self.mode = "goto"
                     self.goto = {"target": target, "reached": False, "done": False, "reachable": p >= 0.25,
-                                 "p_reach": p, "steps": 0, "max_steps": int(body.get("max_steps", self.goto_max_steps))}
+                                 "p_reach": p, "steps": 0, "max_steps": int(body.get("max_steps", self.goto_max_steps)),
+                                 "route": list(self.goto_route)}
                     if "posture" in body:
                         self.goto["posture"] = body["posture"]
                     self._event("goto", f"target {target}")

@@ -228,6 +228,8 @@ export class MapView {
     const stateIdx = S.status.state;
     const goalIdx = isNum(S.nextGoal) ? S.nextGoal : S.status.goal;
     const target = gotoOutcome(S.status.goto) === "running" ? S.status.goto.target : null;
+    // the go-to's plan from here ([state, goal, P_SA] per attempt; /api/status goto.route)
+    const route = isNum(target) && Array.isArray(S.status.goto.route) ? S.status.goto.route : [];
     this.canvases.forEach((canvas, layer) => {
       const { ctx, w } = fitCanvas(canvas);
       if (w < 40) return; // not laid out yet
@@ -308,6 +310,16 @@ export class MapView {
       const sGoal = S.aimShown && isNum(goalIdx) && goalIdx !== stateIdx ? outline(goalIdx, cGoal, [6, 4], 2.5) : null;
       if (isNum(target)) outline(target, cTarget, [2, 3], 2.5);
       const sState = isNum(stateIdx) ? outline(stateIdx, cState, [], 3) : null;
+      // A running go-to's plan if every attempt succeeds: one arrow per attempt, fainter where
+      // the attempt is less likely to succeed (P_SA).
+      for (const [a, b, p] of route) {
+        const sa = geo.byIndex.get(a), sb = geo.byIndex.get(b);
+        if (!sa || !sb || sa.layer !== layer || sb.layer !== layer) continue;
+        ctx.save();
+        ctx.globalAlpha = 0.35 + 0.65 * Math.max(0, Math.min(1, isNum(p) ? p : 0));
+        arrow(ctx, F.X(sa.point[0]), F.Y(sa.point[1]), F.X(sb.point[0]), F.Y(sb.point[1]), cTarget);
+        ctx.restore();
+      }
       if (sState && sGoal) arrow(ctx, F.X(sState.point[0]), F.Y(sState.point[1]), F.X(sGoal.point[0]), F.Y(sGoal.point[1]), cGoal);
 
       const now = performance.now();
@@ -359,6 +371,7 @@ export class MapView {
     this.draws++;
     this.figure.dataset.draws = String(this.draws);
     this.figure.dataset.iteration = String(S.mapsIteration ?? "");
+    this.figure.dataset.route = route.map(([a, b]) => `${a}>${b}`).join(" ");
     this.drawScale(lo, hi);
   }
 

@@ -60,6 +60,10 @@ export function renderStatus() {
     let t = `go-to → ${g.posture ? g.posture + " = " : ""}state ${g.target}`;
     if (isNum(g.steps)) t += ` · ${g.steps}${isNum(g.max_steps) ? "/" + g.max_steps : ""} steps`;
     if (outcome === "running" && isNum(g.p_reach)) t += ` · p(reach) ${Math.round(100 * g.p_reach)}%`;
+    if (outcome === "running" && Array.isArray(g.route) && g.route.length) {
+      // the plan from here, each attempt with its P_SA (the arrows on the maps)
+      t += ` · plan ${g.route[0][0]}` + g.route.map(([, b, p]) => ` → ${b} (${Math.round(100 * p)}%)`).join("");
+    }
     if (outcome === "running" && g.reachable === false) t += " · not known to be reachable";
     if (outcome === "reached") t += " · ✓ reached";
     else if (outcome === "failed") t += " · ✗ step limit";
