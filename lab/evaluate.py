@@ -220,8 +220,8 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
     greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, or L1's
     second step "settle"), the attempt's success probability P_SA the plan used (G3's go-to copy
-    when on; None for a settle, which is no attempt), the goal node's mass and the edge's, and GetTarget's search radius (None when
-    go-to sends the posture itself, as a settle always does)."""
+    when on; None for a settle, which is no attempt), the goal node's mass and the edge's, and
+    GetTarget's search radius (None when go-to sends the posture itself, as a settle always does)."""
     s, g = int(res.state), int(res.next_goal)
     e = agent.space.edge(s, g)
     kind = sent_kind(agent)

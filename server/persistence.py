@@ -155,6 +155,13 @@ class RunLog:
             (n,) = self._db.execute("SELECT COUNT(*) FROM iterations").fetchone()
         return int(n)
 
+    def count_after(self, iteration: int) -> int:
+        """Rows after ``iteration``; not last_iteration() - iteration, since the rows of failed
+        checkpoints are taken back and leave gaps (Store.commit)."""
+        with self._lock:
+            (n,) = self._db.execute("SELECT COUNT(*) FROM iterations WHERE iteration > ?", (iteration,)).fetchone()
+        return int(n)
+
     def delete_after(self, iteration: int) -> int:
         with self._lock:
             cur = self._db.execute("DELETE FROM iterations WHERE iteration > ?", (iteration,))
@@ -291,6 +298,9 @@ class Store:
 
     def close(self) -> None:
         if self._log is not None:
+            if self._take_back_after is not None:  # a row of a failed checkpoint is still there: once more
+                after, self._take_back_after = self._take_back_after, None
+                self._take_back(after)
             self._log.close()
             self._log = None
 
@@ -380,7 +390,7 @@ class Store:
         found = self.latest_checkpoint(fits)
         last_row = self.log.last_iteration()
         if found is None:
-            if last_row is not None and last_row > MAX_ORPHAN_ROWS:
+            if last_row is not None and self.log.count_after(0) > MAX_ORPHAN_ROWS:
                 raise BadConfigError(
                     f"{self.db_path} records {last_row} iterations but there is no checkpoint in "
                     f"{self.dir}; restore brain.npz or start over with --fresh (keeps the old files)")
@@ -390,10 +400,11 @@ class Store:
         header, arrays, path = found
         check_compatible(header, expected, path)
         it = int(header["iteration"])
-        if last_row is not None and last_row - it > MAX_ORPHAN_ROWS + (path != self.checkpoint_path):
+        orphans = self.log.count_after(it) if last_row is not None and last_row > it else 0
+        if orphans > MAX_ORPHAN_ROWS + (path != self.checkpoint_path):
             raise BadConfigError(
                 f"{self.db_path} records iteration {last_row} but checkpoint {path} is at {it}; "
-                f"refusing to delete {last_row - it} rows. Start over with --fresh (keeps the old files)")
+                f"refusing to delete {orphans} rows. Start over with --fresh (keeps the old files)")
         dropped = self.log.delete_after(it)
         if dropped:
             log.warning("dropped %d log row(s) after checkpoint iteration %d (crash recovery)", dropped, it)

@@ -124,6 +124,55 @@ def test_a_failed_checkpoint_takes_its_row_back_so_a_restart_resumes(tmp_path: P
     assert res.header["iteration"] == 5 and res.dropped_rows == 0
 
 
+def test_a_gap_left_by_a_taken_back_row_is_not_counted_as_rows(tmp_path: Path, monkeypatch) -> None:
+    """Row 2's checkpoint and its take-back both fail; row 3's commit takes row 2 back, adds row
+    3, and fails the same way. The log holds rows 1 and 3 with the checkpoint at 1: one row in
+    flight, which a restart drops (tests/test_safety_storage.py once found this refused as "2 rows")."""
+    import server.persistence as persistence
+
+    store = Store(tmp_path)
+    store.commit(row(1), header(1), {"a": np.zeros(2)})
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    delete = store.log.delete_after
+    calls = {"n": 0}
+
+    def delete_refused_after_the_first(after):
+        calls["n"] += 1
+        if calls["n"] == 2:  # row 3's commit taking row 2 back works; the others fail
+            return delete(after)
+        raise persistence.sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(persistence, "atomic_write", full)
+    monkeypatch.setattr(store.log, "delete_after", delete_refused_after_the_first)
+    for i in (2, 3):
+        with pytest.raises(OSError):
+            store.commit(row(i), header(i), {"a": np.ones(2)})
+    assert [r["iteration"] for r in store.log.metrics_since(0, 10)] == [1, 3]
+    store.close()  # its take-back on close is refused too
+    res = Store(tmp_path).open_run(EXPECTED)
+    assert res.header["iteration"] == 1 and res.dropped_rows == 1
+
+
+def test_close_takes_back_a_row_the_disk_refused_to_delete(tmp_path: Path, monkeypatch) -> None:
+    import server.persistence as persistence
+
+    store = Store(tmp_path)
+    store.commit(row(1), header(1), {"a": np.zeros(2)})
+    monkeypatch.setattr(persistence, "atomic_write", lambda *a, **k: (_ for _ in ()).throw(OSError(28, "full")))
+    delete = store.log.delete_after
+    monkeypatch.setattr(store.log, "delete_after", lambda after: (_ for _ in ()).throw(
+        persistence.sqlite3.OperationalError("database or disk is full")))
+    with pytest.raises(OSError):
+        store.commit(row(2), header(2), {"a": np.ones(2)})
+    assert store.log.last_iteration() == 2
+    monkeypatch.setattr(store.log, "delete_after", delete)  # space again, then the daemon stops
+    store.close()
+    assert Store(tmp_path).log.last_iteration() == 1
+
+
 def test_log_without_checkpoint_is_refused(tmp_path: Path) -> None:
     store = Store(tmp_path)
     for i in (1, 2, 3):
