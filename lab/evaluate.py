@@ -159,7 +159,8 @@ class Session:
         if self.trace is not None:
             rows = []
             self.trace.append({"to": name, "from": start_posture, "target_state": target,
-                               "p_reach": float(belief.get("p_reach", 0.0)), "moves": rows})
+                               "p_reach": float(belief.get("p_reach", 0.0)), "moves": rows,
+                               "plan": [list(r) for r in belief.get("route", [])]})
         steps: list[list[Any]] = []  # per move [state, goal, posture sent, state landed in]: the report's census
         while not (res.goto and res.goto.get("done")):
             if rows is not None:
@@ -478,8 +479,11 @@ def format_trace(t: dict[str, Any]) -> str:
         if "script" in leg:
             out += ["", f"setup: the simulator's script {leg['script']} ended in {leg['posture']}"]
             continue
+        plan = leg.get("plan") or []
+        planned = (f"{plan[0][0]}" + "".join(f" -> {g} ({p:.2f})" for _, g, p in plan)) if plan else "none known"
         out += ["", f"go-to {leg['from']} -> {leg['to']} (target state {leg['target_state']}, "
                     f"believed p_reach {leg['p_reach']:.2f}): {len(leg['moves'])} move(s)",
+                f"plan before the first move, if every attempt succeeds: {planned}",
                 "| move | state | goal | sent | P_SA | m goal | m edge | radius | landed | posture |",
                 "|---|---|---|---|---|---|---|---|---|---|"]
         for i, r in enumerate(leg["moves"], 1):

@@ -274,6 +274,10 @@ def test_trace_plays_the_trial_the_evaluation_played(bioloid_run: Path, capsys: 
         leg = next(leg for leg in goto_legs if leg["to"] == rec["to"] and leg["from"] == rec["from"]
                    and [rec["from"], *(r["posture"] for r in leg["moves"])] == rec["postures"])
         assert len(leg["moves"]) == rec["moves"] and leg["target_state"] == rec["target_state"]
+        # the plan before the first move starts where the first move did, chained to the target
+        if leg["plan"]:
+            assert leg["plan"][0][0] == leg["moves"][0]["state"]
+            assert all(a[1] == b[0] for a, b in zip(leg["plan"], leg["plan"][1:]))
         assert rec["steps"] == [[r["state"], r["goal"], r["sent"], r["landed"]] for r in leg["moves"]]
         for row in leg["moves"]:
             assert row["sent"] == "node" and row["m_edge"] is None  # a thesis brain has no edges
@@ -283,6 +287,7 @@ def test_trace_plays_the_trial_the_evaluation_played(bioloid_run: Path, capsys: 
     assert cli_main(["evaluate", str(bioloid_run), "--trace", "cw", "--max-steps", "2", "--seed", "1"]) == 0
     out = capsys.readouterr().out
     assert "| move | state | goal | sent | P_SA |" in out and "roll cw: " in out
+    assert "plan before the first move, if every attempt succeeds: " in out
 
 
 def test_trace_row_names_the_edge_posture_and_its_radius():
