@@ -314,15 +314,14 @@ class Agent:
         if self.pending is not None:
             prev, goal, attempt_mode = self.pending
             success = s_c == goal
-            if attempt_mode == "goto" and not success and kind != "settle" and self.goto_state is not None:
-                fails = self.goto_state.setdefault("_fails", {})  # a checkpoint from before G1 has none
+            if attempt_mode == "goto" and kind != "settle" and self.goto_state is not None:
+                # This go-to's outcomes per attempt s->g: its failures (G1 widens on them, G3
+                # counts them) and, with G3, its successes.
                 key = f"{prev}>{goal}"  # a string: the go-to state is saved as JSON
-                fails[key] = fails.get(key, 0) + 1
-            if attempt_mode == "goto" and kind != "settle" and self.goto_state is not None and self.config.goto_adapt:
-                seen = self.goto_state.setdefault("_adapt", {})  # G3: [successes, failures] per attempt
-                key = f"{prev}>{goal}"
-                wins, losses = seen.get(key, [0, 0])
-                seen[key] = [wins + int(success), losses + int(not success)]
+                name = "_fails" if not success else "_wins" if self.config.goto_adapt else None
+                if name is not None:
+                    counts = self.goto_state.setdefault(name, {})  # a checkpoint from before G1 has no _fails
+                    counts[key] = counts.get(key, 0) + 1
         else:
             attempt_mode = "learn"
         if kind == "settle":
@@ -482,16 +481,18 @@ class Agent:
     def goto_p(self) -> np.ndarray | None:
         """G3: P_SA with the go-to under way's own attempts added to each attempt's counts,
         (succ + wins) / (succ + fail + wins + losses); None (the learned P_SA) otherwise."""
-        seen = (self.goto_state or {}).get("_adapt") if self.config.goto_adapt else None
-        if not seen:
+        gs = self.goto_state if self.config.goto_adapt else None
+        wins, losses = (gs.get("_wins", {}), gs.get("_fails", {})) if gs else ({}, {})
+        if not wins and not losses:
             return None
         pl = self.planner
         p = pl.p_success()
-        for key, (wins, losses) in seen.items():
+        for key in {**wins, **losses}:
             s, g = (int(v) for v in key.split(">"))
             e = self.space.edge(s, g)
             if e is not None:
-                p[e] = (pl.succ[e] + wins) / (pl.succ[e] + pl.fail[e] + wins + losses)
+                w, lo = wins.get(key, 0), losses.get(key, 0)
+                p[e] = (pl.succ[e] + w) / (pl.succ[e] + pl.fail[e] + w + lo)
         return p
 
     def _goto_q_toward(self, target: int, p: np.ndarray | None = None) -> np.ndarray:

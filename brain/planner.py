@@ -354,11 +354,8 @@ class Planner:
         (on the success probabilities ``p``, default the learned P_SA)."""
         p = self.p_success() if p is None else p
         n = self.space.n
-        choice = np.zeros(n, dtype=np.int64)
         qm = np.where(self.init, q, -np.inf)
-        for s in range(n):
-            acts = self.space.actions(s)
-            choice[s] = acts[int(np.argmax(qm[acts]))]
+        choice = np.array([self._greedy_action(qm, s) for s in range(n)], dtype=np.int64)
         reach = np.zeros(n)
         reach[target] = 1.0
         for _ in range(horizon):
@@ -366,6 +363,12 @@ class Planner:
             new[target] = 1.0
             reach = new
         return reach
+
+    def _greedy_action(self, qm: np.ndarray, s: int) -> int:
+        """The go-to policy's action in s: the first of s's actions with the largest ``qm`` (Q with
+        the actions not allowed at -inf), as reach_probability and greedy_route both follow it."""
+        acts = self.space.actions(s)
+        return int(acts[int(np.argmax(qm[acts]))])
 
     def greedy_route(self, target: int, q: np.ndarray, start: int, horizon: int,
                      p: np.ndarray | None = None) -> list[tuple[int, int, float]]:
@@ -380,8 +383,7 @@ class Planner:
         for _ in range(max(0, int(horizon))):
             if s == target:
                 break
-            acts = self.space.actions(s)
-            a = int(acts[int(np.argmax(qm[acts]))])
+            a = self._greedy_action(qm, s)
             if not qm[a] > 0.0:
                 break
             g = int(self.dst[a])

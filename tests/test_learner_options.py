@@ -605,14 +605,14 @@ def test_goto_adapt_counts_the_go_tos_failures_and_plans_again(adapt):
         goals.append(res.next_goal)
     e = sp.edge(12, t)
     if adapt:
-        assert a.goto_state["_adapt"] == {f"12>{t}": [0, 2]}
+        assert a.goto_state["_fails"] == {f"12>{t}": 2} and "_wins" not in a.goto_state
         assert a.goto_p()[e] == pytest.approx(3 / 7)
         # after one failure 3/6 = 0.5 still beats 0.45; after two 3/7 does not: the plan goes round
         assert goals == [t, m]
         assert np.array_equal(a._goto_q, pl.goto_values(t, p=a.goto_p())[1])
         assert a.goto_info(12)["p_reach"] == pytest.approx(a.goto_plan(t, 8)[1][12])
     else:
-        assert "_adapt" not in a.goto_state and a.goto_p() is None
+        assert "_wins" not in a.goto_state and a.goto_p() is None
         assert goals == [t, t]
     # the brain's own planner learnt nothing from the go-to
     for k, v in pl.arrays().items():
@@ -638,7 +638,10 @@ def test_goto_info_shows_the_plan_and_it_changes_as_g3_counts_failures():
         res = a.step(np.zeros(3), sp.g[12])
     assert [r[:2] for r in res.goto["route"]] == [[12, m], [m, t]]
     assert res.goto["route"][1][2] == pytest.approx(0.5) and a.goto_p()[e] == pytest.approx(3 / 7)
-    res = a.step(np.zeros(3), sp.g[t])  # aimed at m, landed in t: the go-to is over
+    res = a.step(np.zeros(3), sp.g[m])  # 12 -> m succeeds: G3 counts the success too
+    assert a.goto_state["_wins"] == {f"12>{m}": 1} and a.goto_p()[sp.edge(12, m)] == pytest.approx(1.0)
+    assert res.goto["route"] == [[m, t, pytest.approx(0.5)]]
+    res = a.step(np.zeros(3), sp.g[t])  # m -> t: the go-to is over
     assert res.goto["reached"] and res.goto["route"] == []
 
 
