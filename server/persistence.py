@@ -390,9 +390,10 @@ class Store:
         found = self.latest_checkpoint(fits)
         last_row = self.log.last_iteration()
         if found is None:
-            if last_row is not None and self.log.count_after(0) > MAX_ORPHAN_ROWS:
+            rows = self.log.count_after(0)
+            if rows > MAX_ORPHAN_ROWS:
                 raise BadConfigError(
-                    f"{self.db_path} records {last_row} iterations but there is no checkpoint in "
+                    f"{self.db_path} records {rows} iterations but there is no checkpoint in "
                     f"{self.dir}; restore brain.npz or start over with --fresh (keeps the old files)")
             dropped = self.log.delete_after(0)
             self.log.event("start", "new brain")
@@ -400,7 +401,7 @@ class Store:
         header, arrays, path = found
         check_compatible(header, expected, path)
         it = int(header["iteration"])
-        orphans = self.log.count_after(it) if last_row is not None and last_row > it else 0
+        orphans = self.log.count_after(it)
         if orphans > MAX_ORPHAN_ROWS + (path != self.checkpoint_path):
             raise BadConfigError(
                 f"{self.db_path} records iteration {last_row} but checkpoint {path} is at {it}; "
