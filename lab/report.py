@@ -22,6 +22,7 @@ import numpy as np
 from hardware.sim.truth import POSTURES  # the ground truth's names (lab.evaluate loads the simulator anyway)
 from lab.evaluate import ROWS, SYMBOL, table_cells
 from lab.stats import (bootstrap_band, bootstrap_ci, cliffs_delta, detectable, effect_words, fisher_exact, mann_whitney,
+                       seeds_needed,
                        wilcoxon)
 
 THESIS_ROWS = Path(__file__).resolve().parent / "experiments" / "thesis_rows.toml"
@@ -387,7 +388,7 @@ def compare(a: list[float | None], b: list[float | None]) -> dict[str, Any]:
     delta = cliffs_delta(a, b)
     return {**_sizes([v for v in a if v is not None], [v for v in b if v is not None]),
             "u": mw["u"], "p": mw["p"], "method": mw["method"], "cliffs_delta": delta, "effect": effect_words(delta),
-            "detectable": detectable(a, b)}
+            "detectable": detectable(a, b), "seeds_needed": seeds_needed(a, b)}
 
 
 def _sizes(xa: list[float], xb: list[float]) -> dict[str, Any]:
@@ -406,7 +407,8 @@ def compare_paired(a: SettingData, b: SettingData, pa: int, pb: int) -> dict[str
     w = wilcoxon(xa, xb)
     both = [(v, u) for v, u in zip(xa, xb) if v is not None and u is not None]
     return {**_sizes([v for v, _ in both], [u for _, u in both]), "u": w["w"], "p": w["p"], "method": f"paired, {w['method']}", "cliffs_delta": w["r"],
-            "effect": effect_words(w["r"]), "detectable": detectable(xa, xb, paired=True), "paired": True,
+            "effect": effect_words(w["r"]), "detectable": detectable(xa, xb, paired=True),
+            "seeds_needed": seeds_needed(xa, xb, paired=True), "paired": True,
             "up": w["up"], "down": w["down"], "zeros": w["zeros"], "seeds": seeds}
 
 
@@ -1042,7 +1044,8 @@ def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
     if not comps:
         return []
     rows = [[c["a"], c["b"], c["metric"], f"{fmt(c['mean'][0])} / {fmt(c['mean'][1])}",
-             f"{fmt_p(c['p'])} ({c['method']})", fmt(c["cliffs_delta"]), fmt(c.get("detectable")), verdict(c)]
+             f"{fmt_p(c['p'])} ({c['method']})", fmt(c["cliffs_delta"]), fmt(c.get("detectable")),
+             _seeds_words(c), verdict(c)]
             for c in comps]
     paired = any(c.get("paired") for c in comps)
     return ["## Comparisons between settings", "",
@@ -1057,8 +1060,16 @@ def comparison_section(comps: list[dict[str, Any]]) -> list[str]:
             "“Detectable” is a planning figure, not a test: the smallest difference of means that this many seeds, "
             "with the spread seen here, would find at p < 0.05 with 80 % power (normal approximation, divided by "
             "the rank tests' efficiency 3/π; paired rows from the spread of the seeds' differences). A difference "
-            "well below it is one the experiment could not have seen.", "",
-            *_md_table(["a", "b", "measure", "mean a / b", "p", "Cliff's δ", "detectable", "reading"], rows), ""]
+            "well below it is one the experiment could not have seen. “Seeds to see it” turns the same formula round: "
+            "the seeds (pairs, or seeds per setting) at which the difference seen here would be detectable, "
+            "for planning a confirmation; it assumes the difference and spread seen are the true ones.", "",
+            *_md_table(["a", "b", "measure", "mean a / b", "p", "Cliff's δ", "detectable", "seeds to see it", "reading"],
+                       rows), ""]
+
+
+def _seeds_words(c: dict[str, Any]) -> str:
+    n = c.get("seeds_needed")
+    return "–" if n is None else f"{n:,}" + (" pairs" if c.get("paired") else " per setting")
 
 
 def failed_section(settings: list[SettingData]) -> list[str]:

@@ -16,6 +16,8 @@
 - ``detectable``: the smallest difference of means a two-sided test at 5 % finds with 80 %
   power, given the spread seen: the normal approximation, divided by the rank tests' asymptotic
   efficiency against the t-test under normality (3/pi). A planning figure, not a test.
+- ``seeds_needed``: the other way round: how many seeds (pairs, or seeds per setting) the same
+  formula needs to find the difference of means seen here, with the spread seen here.
 """
 from __future__ import annotations
 
@@ -190,6 +192,28 @@ def detectable(x: Any, y: Any | None = None, paired: bool = False) -> float | No
     if se == 0.0:
         return None
     return (Z95 + Z80) * se / math.sqrt(RANK_EFFICIENCY)
+
+
+def seeds_needed(x: Any, y: Any, paired: bool = False) -> int | None:
+    """Seeds at which the difference of means seen (x against y) is ``detectable`` with the spread
+    seen: pairs when ``paired``, else seeds per setting (equal sizes). None where ``detectable``
+    is None or the means are equal. A planning figure for the next run's seeds, not a test.
+    """
+    if paired:
+        d = np.asarray([a - b for a, b in zip(x, y) if a is not None and b is not None], dtype=float)
+        if d.size < 2 or float(np.std(d, ddof=1)) == 0.0 or float(np.mean(d)) == 0.0:
+            return None
+        sd, diff, per = float(np.std(d, ddof=1)), abs(float(np.mean(d))), 1.0
+    else:
+        a = np.asarray([v for v in x if v is not None], dtype=float)
+        b = np.asarray([v for v in y if v is not None], dtype=float)
+        if a.size < 2 or b.size < 2:
+            return None
+        pooled = ((a.size - 1) * np.var(a, ddof=1) + (b.size - 1) * np.var(b, ddof=1)) / (a.size + b.size - 2)
+        sd, diff, per = math.sqrt(float(pooled)), abs(float(np.mean(a) - np.mean(b))), 2.0
+        if sd == 0.0 or diff == 0.0:
+            return None
+    return max(2, math.ceil(per * ((Z95 + Z80) * sd / diff) ** 2 / RANK_EFFICIENCY))
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:

@@ -211,6 +211,16 @@ def test_report_has_every_part(tiny_run):
     for png in ("curves.png", "p_fail.png", "regain-pt.png"):
         assert (out / png).stat().st_size > 1000
     data = json.loads((out / "results.json").read_text())
+    # "seeds to see it": where the detectable difference, shrinking as 1/sqrt(n), meets the one seen
+    assert "seeds to see it" in text
+    planned = [c for c in data["comparisons"] if c.get("seeds_needed") is not None]
+    assert planned
+    for c in planned:
+        k, n, diff = c["n"][0], c["seeds_needed"], abs(c["mean"][0] - c["mean"][1])
+        assert c["n"][0] == c["n"][1] and n >= 2
+        assert c["detectable"] * np.sqrt(k / n) <= diff + 1e-12
+        assert n == 2 or c["detectable"] * np.sqrt(k / (n - 1)) > diff
+        assert f"| {n:,} per setting |" in text or f"| {n:,} pairs |" in text
     # where learning spent its time, recounted here from the cells' own ground-truth postures
     assert "## Where learning spent its time" in text and "- pt vs ref, two most visited:" in text
     assert data["settings"]["ref"]["postures"]["seeds"] == 2

@@ -165,3 +165,31 @@ def test_fisher_exact_matches_enumeration_and_is_symmetric(t):
 def test_fisher_exact_refuses_negative_counts():
     with pytest.raises(ValueError, match="counts"):
         fisher_exact(-1, 2, 3, 4)
+
+
+def test_seeds_needed_is_where_the_seen_difference_becomes_detectable():
+    from lab.stats import detectable, seeds_needed
+
+    d = [0.05, -0.02, 0.08, 0.01, 0.04, 0.00]
+    x, y = [0.5 + v for v in d], [0.5] * len(d)
+    n = seeds_needed(x, y, paired=True)
+    want = (1.959964 + 0.841621) ** 2 * np.var(d, ddof=1) / np.mean(d) ** 2 / (3 / np.pi)
+    assert n == int(np.ceil(want))
+    # with n pairs of the same spread, the detectable difference has come down to the one seen
+    # (it is still above it with one pair fewer)
+    sd = np.std(d, ddof=1)
+    at = lambda k: (1.959964 + 0.841621) * sd / np.sqrt(k) / np.sqrt(3 / np.pi)  # noqa: E731
+    assert at(n) <= np.mean(d) < at(n - 1)
+    assert detectable(x, y, paired=True) == pytest.approx(at(len(d)), rel=1e-6)
+    # unpaired: seeds per setting, twice the paired figure for the same sd and difference
+    a, b = [0.1, 0.3, 0.5, 0.7], [0.3, 0.5, 0.5, 0.7, 1.0]
+    pooled = (3 * np.var(a, ddof=1) + 4 * np.var(b, ddof=1)) / 7
+    want = 2 * (1.959964 + 0.841621) ** 2 * pooled / (np.mean(b) - np.mean(a)) ** 2 / (3 / np.pi)
+    assert seeds_needed(a, b) == int(np.ceil(want)) == seeds_needed(b, a)
+    # a bigger difference with the same spread needs fewer seeds
+    assert seeds_needed([v + 0.2 for v in a], [v + 0.2 for v in b]) == seeds_needed(a, b)
+    assert seeds_needed(a, [v + 0.5 for v in b]) < seeds_needed(a, b)
+    # nothing to plan for: no difference, no spread, too few values
+    assert seeds_needed([0.5, 0.6], [0.5, 0.6], paired=True) is None
+    assert seeds_needed([0.6, 0.7], [0.5, 0.6], paired=True) is None  # same difference twice: no spread
+    assert seeds_needed([0.5], [0.1, 0.2]) is None and seeds_needed([1, 1], [1, 1]) is None
