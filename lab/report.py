@@ -307,7 +307,7 @@ def posture_section(settings: list[SettingData], results: dict[str, Any]) -> lis
         c = compare(r["top2_by_seed"], b0["top2_by_seed"])
         r["top2_vs_first"] = {"against": base, **c}
         tests.append(f"- {name} vs {base}, two most visited: {pct(r['top2'])} vs {pct(b0['top2'])}, "
-                     f"p = {fmt_p(c['p'])}, δ = {c['cliffs_delta']:.2f} (two-sided Mann–Whitney U over seeds).")
+                     f"{p_is(c['p'])}, δ = {c['cliffs_delta']:.2f} (two-sided Mann–Whitney U over seeds).")
     return ["## Where learning spent its time", "",
             "Every training iteration of a cell by the simulator's ground-truth posture after it "
             "(`metrics.jsonl`), as a share of the cell's iterations, mean over seeds. *Two most visited*: "
@@ -464,6 +464,12 @@ def _label(sd: SettingData, point: int) -> str:
 
 def fmt_p(p: float | None) -> str:
     return "–" if p is None else "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def p_is(p: float | None) -> str:
+    """"p = 0.066", or "p < 0.001" for the smallest (no "p = < 0.001")."""
+    text = fmt_p(p)
+    return f"p {text}" if text.startswith("<") else f"p = {text}"
 
 
 def smallest_p(n1: int, n2: int) -> float:
@@ -915,7 +921,7 @@ def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[
             p = fisher_exact(da["fell"], da["high"] - da["fell"], db["fell"], db["high"] - db["fell"])
             results[a.name].setdefault("drift_vs", {})[b.name] = p
             lines.append(f"- {a.name} vs {b.name}: {da['fell']} of {da['high']} against {db['fell']} of {db['high']} "
-                         f"fell, p = {fmt_p(p)}.")
+                         f"fell, {p_is(p)}.")
         lines.append("")
     return lines
 
@@ -1011,9 +1017,9 @@ def judge_decision(d: dict[str, Any], settings: list[SettingData]) -> dict[str, 
     if c["p"] is None or c["mean"][0] is None or c["mean"][1] is None:
         out.update(outcome="not judged here", why="no data")
     elif c["p"] < d["p"] and c["mean"][0] > c["mean"][1]:
-        out.update(outcome="met", why=f"{a.name} above {b.name}, p = {fmt_p(c['p'])}")
+        out.update(outcome="met", why=f"{a.name} above {b.name}, {p_is(c['p'])}")
     else:
-        why = f"p = {fmt_p(c['p'])}" if c["mean"][0] > c["mean"][1] else f"{a.name} is not above {b.name}"
+        why = f"{p_is(c['p'])}" if c["mean"][0] > c["mean"][1] else f"{a.name} is not above {b.name}"
         out.update(outcome="not met", why=why)
     return out
 
@@ -1280,7 +1286,7 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                           c.get("paired") for c in comps) else "") + "):", ""]
             for c in comps:
                 lines.append(f"- {c['a']} vs {c['b']}, {c['metric']}: {fmt(c['mean'][0])} vs {fmt(c['mean'][1])}, "
-                             f"p = {fmt_p(c['p'])}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")
+                             f"{p_is(c['p'])}, δ = {fmt(c['cliffs_delta'])}: {verdict(c)}.")
             lines.append("")
         found = drifts(settings)
         if found:

@@ -54,3 +54,23 @@ def test_a_directory_without_results_is_one_line_and_writes_nothing(tmp_path, ca
     assert main(["report", "--decisions", str(out), "--pool", str(KEEP_MASS[0])]) == 2
     assert "--decisions reads results.json files and writes one table" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_confirmation_in_an_experiment_of_its_own_counts_as_judged_again(tmp_path):
+    adapt = [DOCS / n for n in ("learner-goto-adapt", "learner-goto-adapt-100-109")]
+    confirm30 = DOCS / "learner-confirm-30"
+    text = ledger_markdown([*adapt, confirm30])
+    # G1 + G3 met on 0-9, missed on 100-109 (same experiment), met on 300-329 (learner-confirm-30,
+    # whose widen-adapt-10 and thesis-10 are defined as learner-goto-adapt's)
+    assert "- Rules on other seeds (100–109, 300–329): met 1 of 2." in text
+    assert "those judged again on other seeds: met there 1 of 2." in text
+    # a setting of the same name defined otherwise is another comparison
+    res = json.loads((confirm30 / "results.json").read_text())
+    for spec in res["specs"]:
+        for st in spec["settings"]:
+            if st["name"] == "thesis":
+                st["iterations"] = 1500
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "results.json").write_text(json.dumps(res))
+    assert "met there 0 of 1." in ledger_markdown([*adapt, other])
