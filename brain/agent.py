@@ -133,7 +133,7 @@ class AgentConfig:
             ("goto_retry", not (self.goto_retry and self.transition_model == "full"),
              "False with transition_model 'full' (the full model plans where failures lead)"),
             ("goto_adapt", not (self.goto_adapt and self.transition_model == "full"),
-             "False with transition_model 'full' (G3 adapts the success model's P_SA)"),
+             "False with transition_model 'full' (G3, in the extended learner, adapts the success model's P_SA)"),
         ]
         for name, ok, what in checks:
             if not ok:

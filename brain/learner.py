@@ -1,8 +1,9 @@
 """Learner presets: the thesis's learner and the extended one (docs/algorithm.md, "Learner options").
 
 A learner is a set of AgentConfig option values. ``thesis`` is every option at the value that
-reproduces the thesis bit for bit; ``extended`` is the combination chosen by the ablation in
-docs/experiments/learner-ablation/. A config with any other option values is ``custom``.
+reproduces the thesis bit for bit; ``extended`` is the combination confirmed in
+docs/experiments/learner-confirm-30/ (the thesis's learning, G1 + G3 in go-to). A config with
+any other option values is ``custom``.
 """
 from __future__ import annotations
 
@@ -21,15 +22,20 @@ THESIS: dict[str, Any] = {
     "goto_widen": False, "goto_retry": False, "goto_adapt": False,
 }
 EXTENSION_CHOOSERS = ("mass", "conn")
-# Chosen on seeds 0-9 (docs/experiments/learner-ablation, learner-combo) by a rule fixed
-# before the combinations were read: the best mean go-to, a combination only if it beats the
-# best single option by 0.02. L5 (the mass-change chooser) alone; L5 + L6b tied it (0.570
-# both), the other combinations were lower. Not confirmed on seeds 100-109 (learner-confirm:
-# 0.463 against the thesis's 0.515, p = 0.38), so it is not the default (server/learner_flags).
-EXTENDED: dict[str, Any] = dict(THESIS)
-EXTENDED_CHOOSER: str | None = "mass"  # None would leave the chooser out of the preset
-# A preset is AgentConfig fields. thesis names no chooser: Experiment 2's AC, AC_w=0 and RA
-# are all the thesis's learner. extended names its own (--chooser still overrides it).
+GOTO_OPTIONS = ("goto_widen", "goto_retry", "goto_adapt")  # G1-G3: they change a go-to, never learning
+# The thesis's learning with G1 + G3 in go-to: a failed attempt widens its retry's radius, and
+# the go-to counts its own attempts and plans again after each. Chosen on seeds 0-9
+# (docs/experiments/learner-goto-adapt: 0.46 against 0.39, p = 0.008), not confirmed on ten
+# seeds 100-109 (0.54 against 0.52, p = 0.41), then confirmed by a rule written before its
+# cells ran on 30 seeds no run had used (docs/experiments/learner-confirm-30, seeds 300-329:
+# 0.523 against 0.493, p < 0.001, 22 seeds up, 6 down). Learning, the hyperSOM and the planner
+# are the thesis's bit for bit; only a go-to differs. Until 2026-12-17 `extended` was L5 (the
+# mass-change chooser), which did not confirm (learner-confirm: 0.463 against 0.515, p = 0.38).
+EXTENDED: dict[str, Any] = {**THESIS, "goto_widen": True, "goto_adapt": True}
+EXTENDED_CHOOSER: str | None = None  # the chooser is the run's own (AC by default), as for thesis
+# A preset is AgentConfig fields. Neither names a chooser now: Experiment 2's AC, AC_w=0 and RA
+# are all the thesis's learner, or all the extended one. A preset may name one (the L5
+# extended did; --chooser still overrides it).
 PRESETS: dict[str, dict[str, Any]] = {
     "thesis": THESIS,
     "extended": {**EXTENDED, **({"chooser": EXTENDED_CHOOSER} if EXTENDED_CHOOSER else {})},
@@ -70,8 +76,9 @@ class LearnerMismatchError(ValueError):
 def reconcile(ckpt: AgentConfig, want: AgentConfig) -> AgentConfig:
     """The config to continue a checkpoint with when a run asks for the learner ``want``.
 
-    The same learner options: the checkpoint's config. A thesis checkpoint asked to continue
-    as another learner is converted (every option's state starts empty, see
+    The same learner options: the checkpoint's config. Options that differ only in the go-to
+    (GOTO_OPTIONS) convert either way, since a go-to's state is its own. A thesis checkpoint
+    asked to continue as another learner is converted (every option's state starts empty, see
     ``Agent.from_state``). Any other mismatch is refused with one line (LearnerMismatchError).
     """
     a, b = options_of(ckpt), options_of(want)
@@ -79,8 +86,13 @@ def reconcile(ckpt: AgentConfig, want: AgentConfig) -> AgentConfig:
                                                     and want.chooser not in EXTENSION_CHOOSERS)
     if a == b and same_chooser:
         return ckpt
+    if same_chooser and all(a[k] == b[k] for k in a if k not in GOTO_OPTIONS):
+        # Only the go-to differs, and a go-to keeps nothing in the brain between go-tos: every
+        # learner converts to every other (thesis <-> extended, say).
+        return dataclasses.replace(ckpt, **{k: b[k] for k in GOTO_OPTIONS})
     if ckpt.learner == "thesis" and ckpt.transition_model == want.transition_model:
         return dataclasses.replace(ckpt, **b, chooser=want.chooser if not same_chooser else ckpt.chooser)
     diff = sorted(k for k in a if a[k] != b[k]) + ([] if same_chooser else ["chooser"])
     raise LearnerMismatchError(f"checkpoint was made by the {ckpt.learner} learner, this run uses the {want.learner} "
-                     f"learner (differs in {', '.join(diff)}); only thesis -> another learner converts")
+                               f"learner (differs in {', '.join(diff)}); only thesis -> another learner converts, "
+                               f"or a change of the go-to options alone ({', '.join(GOTO_OPTIONS)})")

@@ -400,8 +400,9 @@ def build_agent(args: argparse.Namespace, info: Any) -> tuple[Agent, str | None]
             raise CliError(f"grid {grid} has a g3 layer but {info.name} has no leg servos for g3")
         check_tilt_axes(grid, info.tilt_axes)
         try:
-            # the chooser: --chooser, else the learner preset's (extended names one), else AC
-            options = {"chooser": "ac", **learner_options(args), **parameter_options(args)}
+            # the chooser: --chooser, else the learner preset's (if it names one), else AC
+            options = {"chooser": "ac", **learner_options(args, model=args.transition_model),
+                       **parameter_options(args)}
             cfg = AgentConfig(grid=grid, ra=args.ra or 1, dim_x=info.dim_x, seed=args.seed,
                               generalize=True if args.generalize is None else args.generalize,
                               transition_model=args.transition_model or "success", **options)

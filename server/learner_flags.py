@@ -15,7 +15,7 @@ from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
 from server.cli import CliError
 
-DEFAULT_LEARNER = "thesis"  # what `curiosom run` and `curiosom train` use without --learner
+DEFAULT_LEARNER = "extended"  # what `curiosom run` and `curiosom train` use without --learner
 _FLAGS = tuple(THESIS)  # one flag per learner option (brain.learner.THESIS names them all)
 
 
@@ -149,11 +149,15 @@ def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     return {k: getattr(args, k) for k in _FLAGS if getattr(args, k, None) is not None}
 
 
-def learner_options(args: argparse.Namespace, default: bool = True) -> dict[str, Any]:
+def learner_options(args: argparse.Namespace, default: bool = True, model: str | None = None) -> dict[str, Any]:
     """AgentConfig fields: the preset (given, or the default one), then the explicit flags.
 
-    A preset may name its chooser (``extended`` does); ``--chooser`` wins over it."""
+    A preset may name its chooser; ``--chooser`` wins over it. The default preset (``extended``,
+    whose go-to G3 plans on the success model) gives way to ``thesis`` under ``model`` "full",
+    the full transition model; ``--learner extended`` with it is refused by AgentConfig."""
     name = args.learner or (DEFAULT_LEARNER if default else None)
+    if not args.learner and model == "full":
+        name = "thesis" if default else None
     base = dict(PRESETS[name]) if name is not None and (args.learner or name != "thesis") else {}
     out = {**base, **explicit_options(args)}
     if getattr(args, "chooser", None) is not None:
@@ -186,7 +190,8 @@ def continue_config(cfg_d: dict[str, Any], args: argparse.Namespace) -> dict[str
 def with_learner(settings: Any, args: argparse.Namespace) -> Any:
     """Daemon settings with the learner and parameter flags merged into ``[agent]`` (flags win,
     then [agent])."""
-    default = {} if args.learner else learner_options(args, default=True)
+    model = settings.agent.get("transition_model")
+    default = {} if args.learner else learner_options(args, default=True, model=model)
     # the named preset, the option flags, --chooser, and the parameter flags
     given = {**learner_options(args, default=False), **parameter_options(args)}
     if given:  # flags that are wrong by themselves are named as flags, not as the [agent] table

@@ -77,7 +77,8 @@ def option_sets() -> dict[str, dict[str, object]]:
     # tests pin them.
     later = ("rehearse_every", "rehearse_for", "node_x", "edge_x", "edge_hindsight")
     before_l11 = {k: v for k, v in ALL_OPTIONS.items() if k not in later}
-    return {"all-options": before_l11, "extended": dict(PRESETS["extended"]),
+    # "l5" is the extended preset the file was written with (L5's chooser; extended until 2026-12-17)
+    return {"all-options": before_l11, "l5": {**PRESETS["thesis"], "chooser": "mass"},
             "stay": dict(fail_value="stay"), "full": dict(transition_model="full")}
 
 

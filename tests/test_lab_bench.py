@@ -16,11 +16,13 @@ def _bench(capsys: pytest.CaptureFixture[str], *flags: str) -> dict:
 
 
 def test_bench_brain_runs_the_extended_preset_on_the_small_grids(capsys):
+    from brain.learner import PRESETS
+
     out = _bench(capsys, "--learner", "extended")
-    assert out["learner"] == "extended" and out["options"]["chooser"] == "mass"
+    assert out["learner"] == "extended" and out["options"] == PRESETS["extended"] and out["options"]["goto_adapt"]
     assert [c["grid"] for c in out["cases"]] == ["5x5", "13x3s", "5x5x3", "7x7"]  # N <= 100
     for c in out["cases"]:
-        assert c["learner"] == "extended" and c["chooser"] == "mass"
+        assert c["learner"] == "extended" and c["chooser"] == "ac"
         assert c["steps"] >= 20 and 0 < c["ms_median"] <= c["ms_p95"] and c["sweeps_mean"] >= 1
 
 

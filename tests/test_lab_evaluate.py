@@ -20,10 +20,26 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="module")
 def bioloid_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # the thesis learner: these tests pin the thesis's go-to and each go-to flag on top of it
     out = tmp_path_factory.mktemp("eval") / "run"
     assert cli_main(["train", "--fast", "--iterations", "120", "--seed", "2", "--no-progress", "--no-plots",
-                     "--out", str(out)]) == 0
+                     "--learner", "thesis", "--out", str(out)]) == 0
     return out
+
+
+def test_an_extended_brain_is_evaluated_with_its_own_go_to(tmp_path: Path):
+    """The default learner (extended) keeps G1 + G3 in its config, and evaluate plays its go-to
+    with them unless told otherwise; a thesis brain's go-to has neither."""
+    out = tmp_path / "ext"
+    assert cli_main(["train", "--fast", "--iterations", "60", "--seed", "2", "--no-progress", "--no-plots",
+                     "--out", str(out)]) == 0
+    ext = ev.evaluate_run(out, trials=1, seed=4, max_steps=2)
+    assert (ext["goto_widen"], ext["goto_adapt"], ext["goto_retry"]) == (True, True, False)
+    thesis = tmp_path / "thesis"
+    assert cli_main(["train", "--fast", "--iterations", "60", "--seed", "2", "--no-progress", "--no-plots",
+                     "--learner", "thesis", "--out", str(thesis)]) == 0
+    th = ev.evaluate_run(thesis, trials=1, seed=4, max_steps=2)
+    assert (th["goto_widen"], th["goto_adapt"]) == (False, False)
 
 
 def _evaluate_cli(*args: str) -> subprocess.CompletedProcess:

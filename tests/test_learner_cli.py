@@ -12,7 +12,7 @@ from brain import Agent
 from brain.learner import PRESETS
 from hardware.sim import CRAWLER_XML
 from server.cli import main as cli_main
-from server.learner_flags import add_learner_arguments, learner_options, with_learner
+from server.learner_flags import add_learner_arguments, explicit_options, learner_options, with_learner
 from server.persistence import read_checkpoint
 from tests.fakes import daemon, settings_for
 
@@ -42,20 +42,29 @@ def _agent_cfg(run: Path) -> dict:
 
 def test_train_records_the_learner_and_converts_or_refuses(tmp_path: Path, capsys):
     thesis = tmp_path / "thesis"
-    assert _train(capsys, thesis).returncode == 0
+    assert _train(capsys, thesis, "--learner", "thesis").returncode == 0
     assert _agent_cfg(thesis)["learner"] == "thesis"
     assert json.loads((thesis / "config.json").read_text())["agent"]["learner"] == "thesis"
     ext = tmp_path / "ext"
     assert _train(capsys, ext, "--brain", str(thesis), "--learner", "extended").returncode == 0
     cfg = _agent_cfg(ext)
     assert cfg["learner"] == "extended" and all(cfg[k] == v for k, v in PRESETS["extended"].items())
-    p = _train(capsys, tmp_path / "back", "--brain", str(ext), "--learner", "thesis")
-    _one_error_line(p, "extended learner", "thesis learner")
+    # extended differs from thesis in the go-to only (G1 + G3), which keeps no state between
+    # go-tos: it converts back as well, with the learned arrays as they were
+    back = tmp_path / "back"
+    assert _train(capsys, back, "--brain", str(ext), "--learner", "thesis", iterations=1).returncode == 0
+    assert _agent_cfg(back)["learner"] == "thesis" and not _agent_cfg(back)["goto_adapt"]
+    # a learner that learns otherwise (L2) converts from thesis but not back to it
+    l2 = tmp_path / "l2"
+    assert _train(capsys, l2, "--brain", str(thesis), "--learner", "thesis", "--sa-mass").returncode == 0
+    assert _agent_cfg(l2)["learner"] == "custom"
+    p = _train(capsys, tmp_path / "refused", "--brain", str(l2), "--learner", "extended")
+    _one_error_line(p, "custom learner", "extended learner", "sa_mass")
     # No learner flag: a checkpoint continues as the learner it was made by.
     same = tmp_path / "same"
     assert _train(capsys, same, "--brain", str(ext)).returncode == 0
     assert _agent_cfg(same)["learner"] == "extended"
-    assert not (tmp_path / "back").exists()
+    assert not (tmp_path / "refused").exists()
 
 
 def test_option_flags_and_their_bad_values(tmp_path: Path, capsys):
@@ -78,7 +87,14 @@ def test_option_flags_and_their_bad_values(tmp_path: Path, capsys):
                     "full model already")
     _one_error_line(_train(capsys, tmp_path / "d", "--goto-retry", "--transition-model", "full"),
                     "goto_retry")
-    assert not any((tmp_path / d).exists() for d in "abcd")
+    # the full model without --learner is the thesis learner (the default's G3 needs the success
+    # model); naming extended with it is refused with one line
+    full = tmp_path / "full"
+    assert _train(capsys, full, "--transition-model", "full").returncode == 0
+    assert _agent_cfg(full)["transition_model"] == "full" and not _agent_cfg(full)["goto_adapt"]
+    _one_error_line(_train(capsys, tmp_path / "e", "--learner", "extended", "--transition-model", "full"),
+                    "goto_adapt", "extended learner")
+    assert not any((tmp_path / d).exists() for d in "abcde")
 
 
 def _parse(*argv: str) -> argparse.Namespace:
@@ -89,30 +105,38 @@ def _parse(*argv: str) -> argparse.Namespace:
 
 def test_run_flags_merge_into_agent_settings(tmp_path: Path):
     s = settings_for(tmp_path, agent={"sa_mass": True, "chooser": "acw0"})
-    assert with_learner(s, _parse()).agent == {"sa_mass": True, "chooser": "acw0"}
+    # no --learner: the default preset (extended), then [agent]
+    assert with_learner(s, _parse()).agent == {**PRESETS["extended"], "sa_mass": True, "chooser": "acw0"}
+    # a named preset is a flag, and flags win over [agent] (which names no chooser here)
+    assert with_learner(s, _parse("--learner", "thesis")).agent == {**PRESETS["thesis"], "chooser": "acw0"}
+    # the default gives way to thesis under the full model, whose plan G3 cannot adapt
+    full = settings_for(tmp_path, agent={"transition_model": "full"})
+    assert with_learner(full, _parse()).agent == {"transition_model": "full"}
     merged = with_learner(s, _parse("--learner", "extended", "--chooser", "ra")).agent
     assert merged == {**PRESETS["extended"], "chooser": "ra"}  # the flags win over [agent]
-    assert learner_options(_parse("--decay-start")) == {"decay_start": True}
-    assert learner_options(_parse("--goto-retry")) == {"goto_retry": True}
-    assert learner_options(_parse("--goto-adapt")) == {"goto_adapt": True}
-    assert learner_options(_parse("--train-x", "goal")) == {"train_x": "goal"}
+    # each flag gives its option (learner_options puts them over the default preset's)
+    assert learner_options(_parse("--decay-start")) == {**PRESETS["extended"], "decay_start": True}
+    assert explicit_options(_parse("--decay-start")) == {"decay_start": True}
+    assert explicit_options(_parse("--goto-retry")) == {"goto_retry": True}
+    assert explicit_options(_parse("--goto-adapt")) == {"goto_adapt": True}
+    assert explicit_options(_parse("--train-x", "goal")) == {"train_x": "goal"}
     with pytest.raises(SystemExit):
         _parse("--train-x", "target")
-    assert learner_options(_parse("--freeze-every", "200", "--freeze-for", "50")) == {"freeze_every": 200,
+    assert explicit_options(_parse("--freeze-every", "200", "--freeze-for", "50")) == {"freeze_every": 200,
                                                                                      "freeze_for": 50}
     for bad in ("-1", "2.5", "x"):
         with pytest.raises(SystemExit):
             _parse("--freeze-for", bad)
-    assert learner_options(_parse("--rehearse-every", "200", "--rehearse-for", "50")) == {"rehearse_every": 200,
+    assert explicit_options(_parse("--rehearse-every", "200", "--rehearse-for", "50")) == {"rehearse_every": 200,
                                                                                          "rehearse_for": 50}
     for bad in ("-1", "2.5", "x"):
         with pytest.raises(SystemExit):
             _parse("--rehearse-every", bad)
-    assert learner_options(_parse("--radius-scale", "0.5")) == {"radius_scale": 0.5}
+    assert explicit_options(_parse("--radius-scale", "0.5")) == {"radius_scale": 0.5}
     for bad in ("0", "-2", "inf", "nan", "x"):
         with pytest.raises(SystemExit):
             _parse("--radius-scale", bad)
-    assert learner_options(_parse("--edge-postures", "--edge-use", "goto")) == {"edge_postures": True,
+    assert explicit_options(_parse("--edge-postures", "--edge-use", "goto")) == {"edge_postures": True,
                                                                                 "edge_use": "goto"}
 
 
@@ -120,7 +144,7 @@ def test_api_config_says_which_learner_runs(tmp_path: Path):
     with daemon(tmp_path / "a", paused=True, agent=dict(PRESETS["extended"])) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "extended" and cfg["agent"]["learner"] == "extended"
-        assert cfg["learner_differs"] == {"chooser": "mass"}
+        assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True}
     with daemon(tmp_path / "b", paused=True) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "thesis" and cfg["learner_differs"] == {}
@@ -153,23 +177,24 @@ def test_daemon_learns_with_every_option_and_resumes_its_checkpoint(tmp_path: Pa
             pass
 
 
-def test_the_extended_preset_brings_its_chooser_and_chooser_overrides_it(tmp_path: Path, capsys):
-    assert PRESETS["extended"].get("chooser") == "mass"  # L5, chosen with the ablation
-    assert _train(capsys, tmp_path / "e", "--learner", "extended").returncode == 0
-    cfg = _agent_cfg(tmp_path / "e")
-    assert cfg["chooser"] == "mass" and cfg["learner"] == "extended"
-    # --chooser wins over the preset: then it is no longer the extended learner (with L5 alone
-    # in the preset, extended with AC is the thesis learner)
-    assert _train(capsys, tmp_path / "c", "--learner", "extended", "--chooser", "ac").returncode == 0
-    cfg = _agent_cfg(tmp_path / "c")
-    assert cfg["chooser"] == "ac" and cfg["learner"] != "extended"
-    # the thesis's own choosers stay the thesis learner (Experiment 2's RA)
-    assert _train(capsys, tmp_path / "r", "--learner", "thesis", "--chooser", "ra").returncode == 0
-    assert _agent_cfg(tmp_path / "r")["learner"] == "thesis"
-    # the daemon's settings get the same chooser from the preset
-    ns = argparse.Namespace(learner="extended", chooser=None, **{k: None for k in (
-        "edge_postures", "edge_threshold", "sa_mass", "decay_start", "ts_init", "fail_value")})
-    assert learner_options(ns)["chooser"] == "mass"
+def test_train_defaults_to_the_extended_preset_which_keeps_the_runs_chooser(tmp_path: Path, capsys):
+    # extended: the thesis's learning with G1 + G3 in go-to (learner-confirm-30), no chooser of its own
+    assert PRESETS["extended"] == {**PRESETS["thesis"], "goto_widen": True, "goto_adapt": True}
+    assert _train(capsys, tmp_path / "d").returncode == 0  # no --learner: the default
+    cfg = _agent_cfg(tmp_path / "d")
+    assert cfg["learner"] == "extended" and cfg["chooser"] == "ac" and cfg["goto_widen"] and cfg["goto_adapt"]
+    assert json.loads((tmp_path / "d/config.json").read_text())["agent"]["learner"] == "extended"
+    # the thesis's own choosers stay the preset's learner (Experiment 2's RA, with either)
+    for learner in ("extended", "thesis"):
+        run = tmp_path / f"r-{learner}"
+        assert _train(capsys, run, "--learner", learner, "--chooser", "ra").returncode == 0
+        assert (_agent_cfg(run)["learner"], _agent_cfg(run)["chooser"]) == (learner, "ra")
+    # an extension chooser makes it another learner
+    assert _train(capsys, tmp_path / "m", "--learner", "extended", "--chooser", "mass").returncode == 0
+    assert _agent_cfg(tmp_path / "m")["learner"] == "custom"
+    # the daemon's settings get the same options from the preset, and no chooser
+    ns = argparse.Namespace(learner=None, chooser=None, **{k: None for k in PRESETS["thesis"]})
+    assert learner_options(ns) == PRESETS["extended"] and "chooser" not in learner_options(ns)
 
 
 def test_thesis_parameter_flags_reach_the_brain_and_bad_values_get_one_line(tmp_path: Path, capsys):
@@ -178,13 +203,14 @@ def test_thesis_parameter_flags_reach_the_brain_and_bad_values_get_one_line(tmp_
     assert p.returncode == 0, p.stderr
     cfg = _agent_cfg(run)
     assert (cfg["max_tsa"], cfg["max_ts"], cfg["gamma"], cfg["lam"]) == (100, 1000, 0.95, 0.7)
-    assert cfg["learner"] == "thesis"  # parameters are not learner options: the algorithm is the thesis's
+    assert cfg["learner"] == "extended"  # parameters are not learner options: still the (default) preset
     header, arrays = read_checkpoint(run / "brain.npz")
     agent = Agent.from_state(header["agent"], arrays)  # the brain that continues uses them
     assert (agent.planner.max_tsa, agent.planner.max_ts, agent.planner.gamma, agent.som.lam) == (
         100, 1000, 0.95, 0.7)
     thesis = tmp_path / "thesis"
-    assert _train(capsys, thesis).returncode == 0
+    assert _train(capsys, thesis, "--learner", "thesis").returncode == 0
+    assert _agent_cfg(thesis)["learner"] == "thesis"
     assert (_agent_cfg(thesis)["max_tsa"], _agent_cfg(thesis)["gamma"]) == (20, 0.9)
     # --brain continues with the new value of a parameter given on the command line.
     more = tmp_path / "more"
@@ -206,4 +232,5 @@ def test_run_parameter_flags_merge_into_agent_settings(tmp_path: Path):
     add_parameter_arguments(p)
     s = settings_for(tmp_path, agent={"max_tsa": 50, "gamma": 0.8})
     merged = with_learner(s, p.parse_args(["--max-tsa", "100"])).agent
-    assert merged == {"max_tsa": 100, "gamma": 0.8}  # the flag wins over [agent]; the rest is kept
+    # the flag wins over [agent]; the rest is kept, on the default preset's options
+    assert merged == {**PRESETS["extended"], "max_tsa": 100, "gamma": 0.8}

@@ -521,9 +521,21 @@ def test_thesis_checkpoint_converts_and_other_learners_are_refused():
     assert np.array_equal(conv.som.m, thesis.som.m) and np.array_equal(conv.planner.succ, thesis.planner.succ)
     run(conv, steps=30, goto_at=1000)  # it learns on as the extended learner
     h2, arr2 = conv.to_state()
-    with pytest.raises(ValueError, match="made by the extended learner, this run uses the thesis learner"):
-        Agent.from_state(h2, arr2, expect=AgentConfig(dim_x=4))
+    # extended differs in the go-to only, so it converts back, every learned array as it was
+    back = Agent.from_state(h2, arr2, expect=AgentConfig(dim_x=4))
+    assert back.config.learner == "thesis" and np.array_equal(back.som.x, conv.som.x)
     assert reconcile(conv.config, conv.config) is conv.config
+    # a learner that learns otherwise is refused by another
+    l2 = Agent.from_state(h, arr, expect=AgentConfig(dim_x=4, sa_mass=True))
+    run(l2, steps=10, goto_at=1000)
+    h3, arr3 = l2.to_state()
+    for want in (AgentConfig(dim_x=4), ext):
+        with pytest.raises(ValueError, match=f"made by the custom learner, this run uses the {want.learner} "
+                                             r"learner \(differs in .*sa_mass"):
+            Agent.from_state(h3, arr3, expect=want)
+    # the go-to options of a custom learner convert too, the rest stays
+    g = Agent.from_state(h3, arr3, expect=AgentConfig(dim_x=4, sa_mass=True, goto_widen=True))
+    assert g.config.goto_widen and g.config.sa_mass
 
 
 def test_sa_mass_conversion_keeps_every_node_mass():

@@ -49,3 +49,23 @@ def test_every_learner_option_reproduces_its_pinned_run():
         assert sorted(d.files) == sorted(now)
         for key in d.files:
             assert np.array_equal(now[key], d[key]), key
+
+
+def test_the_extended_preset_learns_as_the_thesis_and_differs_only_in_its_go_to(golden):
+    """extended is the thesis's learning with G1 + G3 in go-to (learner-confirm-30): every learning
+    step is the golden thesis run's, bit for bit, until the scenario's go-to starts."""
+    from tests.learner_golden import GOTO_AT, STEPS
+
+    for name in ("ac", "sph"):
+        now = run(Agent(AgentConfig(**{**SCENARIOS[name], **PRESETS["extended"]})))  # type: ignore[arg-type]
+        for key in ("states", "goals", "postures"):
+            assert np.array_equal(now[key][:GOTO_AT], golden[f"{name}/{key}"][:GOTO_AT]), (name, key)
+        # with no go-to in the run, the whole run and its checkpoint arrays are the thesis's
+        plain = run(Agent(AgentConfig(**{**SCENARIOS[name], **PRESETS["extended"]})), goto_at=STEPS)  # type: ignore[arg-type]
+        thesis = run(Agent(AgentConfig(**{**SCENARIOS[name], **PRESETS["thesis"]})), goto_at=STEPS)  # type: ignore[arg-type]
+        assert sorted(plain) == sorted(thesis)
+        for key in thesis:
+            assert np.array_equal(plain[key], thesis[key]), (name, key)
+    # and the go-to is another: G1 widens a failed attempt's retry, G3 plans again
+    now = run(Agent(AgentConfig(**{**SCENARIOS["ac"], **PRESETS["extended"]})))  # type: ignore[arg-type]
+    assert not np.array_equal(now["postures"][GOTO_AT:], golden["ac/postures"][GOTO_AT:])

@@ -136,13 +136,13 @@ def test_damaged_checkpoint_without_a_good_prev_is_refused(tmp_path: Path, capsy
 def test_a_checkpoint_of_another_learner_is_refused_as_such_not_as_damaged(tmp_path: Path, capsys) -> None:
     """A whole brain of another learner is not damaged: the start is refused with what to do,
     and never falls back to brain.npz.prev, which here is an older thesis brain that the
-    thesis learner could read (it would silently drop the newer brain's learning)."""
+    default learner (extended) could read (it would silently drop the newer brain's learning)."""
     data = tmp_path / "data"
     write_brain(data, iterations=(1,))  # the thesis learner's: becomes brain.npz.prev below
     write_brain(data, iterations=(2,), agent={"train_x": "goal"})  # converted to L8: custom
     assert read_checkpoint(data / "brain.npz.prev")[0]["agent"]["config"]["learner"] == "thesis"
     before = {n: (data / n).read_bytes() for n in ("brain.npz", "brain.npz.prev")}
-    line = refused(data, capsys, "brain.npz:", "made by the custom learner", "this run uses the thesis learner",
+    line = refused(data, capsys, "brain.npz:", "made by the custom learner", "this run uses the extended learner",
                    "train_x", "--fresh")
     assert "damaged" not in line and "previous" not in line
     assert {n: (data / n).read_bytes() for n in before} == before
