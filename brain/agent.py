@@ -49,6 +49,9 @@ class AgentConfig:
     # P_SA): each go-to attempt's outcome is added to that go-to's own copy of the attempt's
     # counts, and the plan is solved again. The brain's planner, hyperSOM and learning are unchanged.
     goto_adapt: bool = False
+    # G3w (beyond the thesis): how many learned outcomes one of the go-to's own counts as in G3's
+    # P' (1: as one, G3 itself). Chosen only by an experiment's rule (docs/algorithm.md, G3).
+    goto_adapt_weight: float = 1.0
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -134,6 +137,10 @@ class AgentConfig:
              "False with transition_model 'full' (the full model plans where failures lead)"),
             ("goto_adapt", not (self.goto_adapt and self.transition_model == "full"),
              "False with transition_model 'full' (G3, in the extended learner, adapts the success model's P_SA)"),
+            ("goto_adapt_weight", _is_real(self.goto_adapt_weight) and math.isfinite(self.goto_adapt_weight)
+             and self.goto_adapt_weight > 0, "a finite number > 0"),
+            ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,
+             "1.0 without goto_adapt (it weighs G3's own counts)"),
         ]
         for name, ok, what in checks:
             if not ok:
@@ -188,6 +195,10 @@ _NUMBERS = ("lam", "xi", "gamma", "max_ts", "max_tsa", "goto_min_p", "vi_tol", "
 def _in_last(t: int, every: int, last: int) -> bool:
     """Whether step t is one of the last ``last`` of its period of ``every`` (L9, L11; 0: never)."""
     return bool(every) and t % every >= every - last
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _count(v: Any) -> bool:
@@ -480,7 +491,8 @@ class Agent:
 
     def goto_p(self) -> np.ndarray | None:
         """G3: P_SA with the go-to under way's own attempts added to each attempt's counts,
-        (succ + wins) / (succ + fail + wins + losses); None (the learned P_SA) otherwise."""
+        (succ + k wins) / (succ + fail + k (wins + losses)) with k = goto_adapt_weight (1 for G3
+        itself); None (the learned P_SA) otherwise."""
         gs = self.goto_state if self.config.goto_adapt else None
         wins, losses = (gs.get("_wins", {}), gs.get("_fails", {})) if gs else ({}, {})
         if not wins and not losses:
@@ -491,7 +503,10 @@ class Agent:
             s, g = (int(v) for v in key.split(">"))
             e = self.space.edge(s, g)
             if e is not None:
+                k = self.config.goto_adapt_weight
                 w, lo = wins.get(key, 0), losses.get(key, 0)
+                if k != 1.0:
+                    w, lo = k * w, k * lo
                 p[e] = (pl.succ[e] + w) / (pl.succ[e] + pl.fail[e] + w + lo)
         return p
 

@@ -243,12 +243,30 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
               "adapt": ("goto_adapt", True)}
-GOTO_OVERRIDES = tuple(f for f, _ in GOTO_FLAGS.values())  # AgentConfig fields that only go-to reads
+GOTO_WEIGHT = "adapt-weight="  # "adapt-weight=K": G3w's goto_adapt_weight K (with "adapt")
+# AgentConfig fields that only go-to reads
+GOTO_OVERRIDES = (*(f for f, _ in GOTO_FLAGS.values()), "goto_adapt_weight")
+
+
+def goto_item(name: Any) -> tuple[str, Any] | None:
+    """The AgentConfig field and value a go-to setting's name stands for; None if it is none."""
+    if not isinstance(name, str):
+        return None
+    if name in GOTO_FLAGS:
+        return GOTO_FLAGS[name]
+    if name.startswith(GOTO_WEIGHT):
+        try:
+            k = float(name[len(GOTO_WEIGHT):])
+        except ValueError:
+            return None
+        return ("goto_adapt_weight", k) if math.isfinite(k) and k > 0 else None
+    return None
 
 
 def goto_overrides(names: list[str]) -> dict[str, Any]:
-    """["exact", "widen"] -> {"goto_explore": False, "goto_widen": True}."""
-    return dict(GOTO_FLAGS[n] for n in names)
+    """["exact", "widen", "adapt-weight=3"] -> {"goto_explore": False, "goto_widen": True,
+    "goto_adapt_weight": 3.0}."""
+    return dict(goto_item(n) for n in names)  # type: ignore[misc]
 
 
 @dataclass
@@ -267,7 +285,10 @@ class Run:
         agent = Agent.from_state(self.header["agent"], self.arrays)
         agent.rng = np.random.default_rng(seed)  # trials differ in the go-to's GetTarget samples
         if self.overrides:
-            agent.config = replace(agent.config, **self.overrides)
+            try:
+                agent.config = replace(agent.config, **self.overrides)
+            except ValueError as exc:  # e.g. G3w's weight on a brain without G3
+                raise CliError(f"{self.path}: {exc}") from None
         if agent.goto_state is not None:
             agent.stop_goto()
         agent.discard_pending()
@@ -614,6 +635,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         # Two INFO lines (connect/close) per trial would bury the table.
         logging.getLogger("hardware.sim.robot").setLevel(logging.WARNING)
     goto = goto_overrides([n for n in GOTO_FLAGS if getattr(args, f"goto_{n}")])
+    if args.goto_adapt_weight is not None:
+        if not (math.isfinite(args.goto_adapt_weight) and args.goto_adapt_weight > 0):
+            raise CliError(f"--goto-adapt-weight must be a finite number > 0, got {args.goto_adapt_weight}")
+        goto["goto_adapt_weight"] = args.goto_adapt_weight
     if args.trace is not None:
         if len(args.runs) != 1:
             raise CliError(f"--trace follows one run, got {len(args.runs)}")
@@ -666,6 +691,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goto-adapt", action="store_true",
                    help="G3: each go-to attempt's outcome is counted in that go-to's own P_SA and the plan "
                         "solved again (goto_adapt=True)")
+    p.add_argument("--goto-adapt-weight", type=float, default=None, metavar="K",
+                   help="G3w: one of the go-to's own outcomes counts as K learned ones (goto_adapt_weight; "
+                        "with G3, the brain's or --goto-adapt)")
     p.add_argument("--trace", metavar="TEST[:TRIAL]",
                    help="play one trial of one test (right, left, belly, cw, ccw, sitting; trial 0 unless "
                         "given) as the evaluation plays it, and print every go-to move: state, goal, the "

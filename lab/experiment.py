@@ -305,10 +305,11 @@ def _evaluation_fields(merged: dict[str, Any], what: str) -> dict[str, Any]:
 
 
 def _eval_goto(value: Any, what: str) -> list[str]:
-    from lab.evaluate import GOTO_FLAGS
+    from lab.evaluate import GOTO_FLAGS, GOTO_WEIGHT, goto_item
 
-    if not isinstance(value, list) or any(v not in GOTO_FLAGS for v in value):
-        raise CliError(f"{what}: eval_goto must be a list of {', '.join(repr(k) for k in GOTO_FLAGS)}, got {value!r}")
+    if not isinstance(value, list) or any(goto_item(v) is None for v in value):
+        names = ", ".join([*(repr(k) for k in GOTO_FLAGS), repr(GOTO_WEIGHT + "K") + " (K > 0)"])
+        raise CliError(f"{what}: eval_goto must be a list of {names}, got {value!r}")
     return sorted(set(value))
 
 

@@ -99,6 +99,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--goto-adapt", action="store_true", default=None,
                    help="G3: a go-to counts its own attempts in its copy of P_SA and plans again after each "
                         "(learning unchanged)")
+    g.add_argument("--goto-adapt-weight", type=_positive, default=None, metavar="K",
+                   help="G3w: one of the go-to's own outcomes counts as K learned ones in G3's plan "
+                        "(default 1; needs --goto-adapt)")
 
 
 # The thesis's numeric parameters (section 3.2.1; the defaults are Experiment 1's values, which the

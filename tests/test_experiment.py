@@ -108,6 +108,7 @@ def tiny_run(tmp_path_factory) -> tuple[Path, Path]:
     (["experiment", "{ev_options}", "--out", "{out}"], "evaluates a's brains and so takes no grid"),
     (["experiment", "{ev_points}", "--out", "{out}"], "eval_at must be a list of a's evaluation points"),
     (["experiment", "{ev_goto}", "--out", "{out}"], "eval_goto must be a list of 'exact', 'widen'"),
+    (["experiment", "{ev_weight}", "--out", "{out}"], "'adapt-weight=K' (K > 0), got ['adapt', 'adapt-weight=0']"),
     (["experiment", "{ev_top}", "--out", "{out}"], "evaluate belongs in a [[setting]] table"),
     (["experiment", "{dec_key}", "--out", "{out}"], "decision #1: unknown key(s) alpha"),
     (["experiment", "{dec_setting}", "--out", "{out}"], "decision #1: b = 'nosuch' is not a setting"),
@@ -144,6 +145,8 @@ def test_bad_input_is_one_line_exit_2_and_starts_nothing(tmp_path, capsys, argv,
                            'measure = "states-1000"\nthen = "x"\n'))},
         "ev_goto": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
                                    'eval_goto = ["fast"]\n', "ev4.toml"),
+        "ev_weight": _toml(tmp_path, '[[setting]]\nname = "a"\n[[setting]]\nname = "e"\nevaluate = "a"\n'
+                                     'eval_goto = ["adapt", "adapt-weight=0"]\n', "ev6.toml"),
     }
     out = tmp_path / "out"
     args = [a.format(out=out, **files) for a in argv]

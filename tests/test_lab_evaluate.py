@@ -209,7 +209,21 @@ def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkey
     p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "2", "--goto-adapt", "--json")
     assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
-    assert d["goto_adapt"] is True and d["goto_retry"] is False
+    assert d["goto_adapt"] is True and d["goto_retry"] is False and d["goto_adapt_weight"] == 1.0
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "2", "--goto-adapt", "--goto-adapt-weight",
+                      "3", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["goto_adapt_weight"] == 3.0
+    for bad in ("0", "nan"):
+        p = _evaluate_cli(str(bioloid_run), "--goto-adapt", "--goto-adapt-weight", bad)
+        assert p.returncode == 2 and "--goto-adapt-weight must be a finite number > 0" in p.stderr
+    # a weight without G3 (this brain is the thesis's) is one line naming it
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--goto-adapt-weight", "3")
+    assert p.returncode == 2 and "goto_adapt_weight must be 1.0 without goto_adapt" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert ev.goto_overrides(["widen", "adapt", "adapt-weight=10"]) == {"goto_widen": True, "goto_adapt": True,
+                                                                       "goto_adapt_weight": 10.0}
+    assert [ev.goto_item(n) for n in ("adapt-weight=x", "adapt-weight=-1", "adapt-weight=inf", 3)] == [None] * 4
     with pytest.raises(ev.CliError, match="not a go-to setting: lam"):
         ev.evaluate_run(bioloid_run, trials=1, goto={"lam": 0.5})
 

@@ -585,10 +585,10 @@ def test_goto_retry_is_refused_with_the_full_model():
 
 
 # -- G3: a go-to that counts its own attempts --------------------------------------------------
-def _g3_world(adapt: bool) -> tuple[Agent, int, int]:
+def _g3_world(adapt: bool, weight: float = 1.0) -> tuple[Agent, int, int]:
     """From 12 to a neighbour t: directly at P = 3/5, known from few attempts, or through m at
     P = 1 then 0.5 (gamma * 0.5 = 0.45). Every other transition is known to fail."""
-    cfg = AgentConfig(dim_x=3, goto_adapt=adapt)
+    cfg = AgentConfig(dim_x=3, goto_adapt=adapt, goto_adapt_weight=weight)
     a = agent_at(cfg, 12)
     sp, pl = a.space, a.planner
     t = int(pl.dst[sp.actions(12)[0]])
@@ -854,3 +854,25 @@ def test_thesis_checkpoint_converts_to_rehearsal_and_bad_periods_are_refused():
             AgentConfig(**kw)
     with pytest.raises(ValueError, match="rehearse_every must be an integer >= 0"):
         AgentConfig(rehearse_every=True, rehearse_for=1)
+
+
+def test_goto_adapt_weight_makes_the_go_tos_own_failures_count_more():
+    """G3w: with K = 3 one failure of 12 -> t gives P' = 3 / (5 + 3) = 0.375 < 0.45, so the plan
+    goes round through m after one failure, where G3 (K = 1) needs two (test above)."""
+    a, t, m = _g3_world(True, weight=3.0)
+    sp = a.space
+    a.start_goto(t, max_steps=10)
+    assert a.step(np.zeros(3), sp.g[12]).next_goal == t
+    res = a.step(np.zeros(3), sp.g[12])  # one failure
+    assert a.goto_p()[sp.edge(12, t)] == pytest.approx(3 / 8)
+    assert res.next_goal == m and [r[:2] for r in res.goto["route"]] == [[12, m], [m, t]]
+    # a success counts K times too
+    a.step(np.zeros(3), sp.g[m])
+    assert a.goto_state["_wins"] == {f"12>{m}": 1}
+    assert a.goto_p()[sp.edge(12, m)] == pytest.approx((20 + 3) / (20 + 3))
+    # K = 1 is G3 exactly; K without G3, or K <= 0, is refused with its name
+    with pytest.raises(ValueError, match="goto_adapt_weight must be 1.0 without goto_adapt"):
+        AgentConfig(goto_adapt_weight=3.0)
+    for bad in (0.0, -1.0, float("inf"), float("nan"), True):
+        with pytest.raises(ValueError, match="goto_adapt_weight must be a finite number > 0"):
+            AgentConfig(goto_adapt=True, goto_adapt_weight=bad)
