@@ -46,14 +46,15 @@ def options_of(cfg: AgentConfig) -> dict[str, Any]:
     return {k: getattr(cfg, k) for k in THESIS}
 
 
-def differences(cfg: dict[str, Any]) -> dict[str, Any]:
+def differences(cfg: dict[str, Any], preset: str = "thesis") -> dict[str, Any]:
     """The learning fields of an agent config (as ``AgentConfig.to_dict()`` gives it) that differ
-    from the thesis's learner with Experiment 1's parameters: what a ``custom`` learner changed."""
+    from a preset (the thesis's learner by default) with Experiment 1's parameters: what a
+    ``custom`` learner changed, or what a run changed on top of its preset."""
     from brain.agent import AgentConfig
 
-    base = AgentConfig()
+    base = {**AgentConfig().to_dict(), **PRESETS[preset]}
     keys = [*THESIS, "chooser", "transition_model", "generalize", "gamma", "lam", "max_ts", "max_tsa", "xi"]
-    return {k: cfg[k] for k in keys if k in cfg and cfg[k] != getattr(base, k)}
+    return {k: cfg[k] for k in keys if k in cfg and cfg[k] != base.get(k)}
 
 
 def learner_name(cfg: AgentConfig) -> str:

@@ -22,7 +22,7 @@ from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ValidationError
 
-from brain.learner import differences
+from brain.learner import PRESETS, differences
 from server.api_history import INT64
 from server.api_history import router as history_router
 from server.commands import Command, GotoBody, Strict, run_command
@@ -126,6 +126,7 @@ class ConfigOut(BaseModel):
     t_rest: float
     learner: str
     learner_differs: dict[str, Any]  # the learning fields that differ from the thesis's defaults
+    learner_beyond: dict[str, Any]  # those that differ from the learner's own preset (thesis or extended)
 
 
 # ------------------------------------------------------------------ commands
@@ -225,7 +226,13 @@ async def config(runtime: RuntimeDep, settings: SettingsDep) -> dict[str, Any]:
             "robot": runtime.robot_identity(), "viser_url": VIEW_PATH if runtime.viser_url else None,
             "t_move": settings.t_move, "t_rest": settings.t_rest,
             "learner": runtime.agent_config.get("learner", "thesis"),
-            "learner_differs": differences(runtime.agent_config)}
+            "learner_differs": differences(runtime.agent_config),
+            "learner_beyond": differences(runtime.agent_config, _preset_of(runtime.agent_config))}
+
+
+def _preset_of(cfg: dict[str, Any]) -> str:
+    name = cfg.get("learner", "thesis")
+    return name if name in PRESETS else "thesis"
 
 
 # ------------------------------------------------------------------ websocket

@@ -145,13 +145,19 @@ def test_api_config_says_which_learner_runs(tmp_path: Path):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "extended" and cfg["agent"]["learner"] == "extended"
         assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True}
+        assert cfg["learner_beyond"] == {}  # nothing on top of the preset
+    with daemon(tmp_path / "e", paused=True, agent={**PRESETS["extended"], "lam": 0.9, "chooser": "ra"}) as (client, _):
+        cfg = client.get("/api/config").json()
+        assert cfg["learner"] == "extended"  # a parameter and a thesis chooser keep the preset's name
+        assert cfg["learner_beyond"] == {"lam": 0.9, "chooser": "ra"}
+        assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True, "lam": 0.9, "chooser": "ra"}
     with daemon(tmp_path / "b", paused=True) as (client, _):
         cfg = client.get("/api/config").json()
-        assert cfg["learner"] == "thesis" and cfg["learner_differs"] == {}
+        assert cfg["learner"] == "thesis" and cfg["learner_differs"] == {} == cfg["learner_beyond"]
     with daemon(tmp_path / "c", paused=True, agent={"freeze_every": 200, "freeze_for": 50, "lam": 0.9}) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "custom"
-        assert cfg["learner_differs"] == {"freeze_every": 200, "freeze_for": 50, "lam": 0.9}
+        assert cfg["learner_differs"] == {"freeze_every": 200, "freeze_for": 50, "lam": 0.9} == cfg["learner_beyond"]
 
 
 def test_daemon_learns_with_every_option_and_resumes_its_checkpoint(tmp_path: Path):

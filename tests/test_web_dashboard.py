@@ -371,6 +371,21 @@ def test_the_status_strip_says_what_a_custom_learner_changed(page):
         d.server.stop()
 
 
+def test_the_status_strip_names_a_preset_and_only_what_the_run_adds_to_it(page):
+    d = serve(CART, period=0.1)
+    d.learner = {"learner": "extended", "learner_differs": {"goto_widen": True, "goto_adapt": True, "lam": 0.9},
+                 "learner_beyond": {"lam": 0.9}}
+    try:
+        open_live(page, d)
+        page.wait_for_selector("#st-learner-item:not([hidden])", timeout=5000)
+        assert page.locator("#st-learner").inner_text() == "extended: lam 0.9"
+        title = page.locator("#st-learner-item").get_attribute("title")
+        assert title == "differs from the thesis's learner in goto_widen true, goto_adapt true, lam 0.9"
+        assert page.errors == []
+    finally:
+        d.server.stop()
+
+
 def test_the_skills_panel_is_the_thesis_table_of_the_brains_belief(page):
     d = serve(CART, period=0.1)
     d.skills = sample_skills()

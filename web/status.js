@@ -252,12 +252,14 @@ export function renderLearner() {
   $("#st-learner-item").hidden = !l;
   if (!l) return;
   const name = typeof l === "string" ? l : (l.name || l.kind || JSON.stringify(l));
-  // What this learner changes from the thesis's (options and parameters), so that a custom run
-  // says which one it is.
-  const d = (S.config && S.config.learner_differs) || {};
-  const parts = Object.entries(d).map(([k, v]) => `${k} ${typeof v === "object" ? JSON.stringify(v) : v}`);
-  $("#st-learner").textContent = parts.length ? `${name}: ${parts.join(", ")}` : name;
-  $("#st-learner-item").title = parts.length ? `differs from the thesis's learner in ${parts.join(", ")}` : "the thesis's learner and parameters";
+  // The strip names the learner and what this run changes beyond it: a preset (thesis,
+  // extended) plus learner_beyond, or a custom learner with all it changes from the thesis's.
+  // The title always says how it differs from the thesis's learner (learner_differs).
+  const words = (d) => Object.entries(d || {}).map(([k, v]) => `${k} ${typeof v === "object" ? JSON.stringify(v) : v}`);
+  const all = words(S.config && S.config.learner_differs);
+  const beyond = S.config && S.config.learner_beyond ? words(S.config.learner_beyond) : all;
+  $("#st-learner").textContent = beyond.length ? `${name}: ${beyond.join(", ")}` : name;
+  $("#st-learner-item").title = all.length ? `differs from the thesis's learner in ${all.join(", ")}` : "the thesis's learner and parameters";
 }
 export async function pollStatus() {
   if (!S.connected) return;
