@@ -624,7 +624,12 @@ def make_screenshots(out: Path = ROOT / "docs", seconds: float = 25.0, grid: str
         b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         exp1 = ROOT / "docs" / "experiments" / "exp1"
         compare = [exp1] if (exp1 / "results.json").exists() else []
-        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=True, compare=compare)
+        from brain.learner import PRESETS  # noqa: PLC0415
+        from server.learner_flags import DEFAULT_LEARNER  # noqa: PLC0415
+
+        # the learner `make run` runs
+        d = RealDaemon(Path(tmp) / "dash", grid=grid, viser=True, compare=compare,
+                       agent=dict(PRESETS[DEFAULT_LEARNER]))
         try:
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.goto(d.url + f"/?token={REAL_TOKEN}")
