@@ -137,8 +137,8 @@ class AgentConfig:
              "False with transition_model 'full' (the full model plans where failures lead)"),
             ("goto_adapt", not (self.goto_adapt and self.transition_model == "full"),
              "False with transition_model 'full' (G3, in the extended learner, adapts the success model's P_SA)"),
-            ("goto_adapt_weight", _is_real(self.goto_adapt_weight) and math.isfinite(self.goto_adapt_weight)
-             and self.goto_adapt_weight > 0, "a finite number > 0"),
+            ("goto_adapt_weight", math.isfinite(self.goto_adapt_weight) and self.goto_adapt_weight > 0,
+             "a finite number > 0"),
             ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,
              "1.0 without goto_adapt (it weighs G3's own counts)"),
         ]
@@ -189,16 +189,13 @@ class AgentConfig:
         return cls(**d)
 
 
-_NUMBERS = ("lam", "xi", "gamma", "max_ts", "max_tsa", "goto_min_p", "vi_tol", "edge_threshold", "radius_scale")
+_NUMBERS = ("lam", "xi", "gamma", "max_ts", "max_tsa", "goto_min_p", "vi_tol", "edge_threshold", "radius_scale",
+            "goto_adapt_weight")
 
 
 def _in_last(t: int, every: int, last: int) -> bool:
     """Whether step t is one of the last ``last`` of its period of ``every`` (L9, L11; 0: never)."""
     return bool(every) and t % every >= every - last
-
-
-def _is_real(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _count(v: Any) -> bool:
@@ -499,13 +496,13 @@ class Agent:
             return None
         pl = self.planner
         p = pl.p_success()
+        k = self.config.goto_adapt_weight
         for key in {**wins, **losses}:
             s, g = (int(v) for v in key.split(">"))
             e = self.space.edge(s, g)
             if e is not None:
-                k = self.config.goto_adapt_weight
                 w, lo = wins.get(key, 0), losses.get(key, 0)
-                if k != 1.0:
+                if k != 1.0:  # K = 1 keeps G3's sums exactly as they were (bit for bit)
                     w, lo = k * w, k * lo
                 p[e] = (pl.succ[e] + w) / (pl.succ[e] + pl.fail[e] + w + lo)
         return p

@@ -873,6 +873,9 @@ def test_goto_adapt_weight_makes_the_go_tos_own_failures_count_more():
     # K = 1 is G3 exactly; K without G3, or K <= 0, is refused with its name
     with pytest.raises(ValueError, match="goto_adapt_weight must be 1.0 without goto_adapt"):
         AgentConfig(goto_adapt_weight=3.0)
-    for bad in (0.0, -1.0, float("inf"), float("nan"), True):
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="goto_adapt_weight must be a finite number > 0"):
+            AgentConfig(goto_adapt=True, goto_adapt_weight=bad)
+    for bad in (True, "3"):  # the shared check of every numeric field (_NUMBERS)
+        with pytest.raises(ValueError, match="goto_adapt_weight must be a number, got"):
             AgentConfig(goto_adapt=True, goto_adapt_weight=bad)
