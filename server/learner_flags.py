@@ -158,9 +158,7 @@ def learner_options(args: argparse.Namespace, default: bool = True, model: str |
     A preset may name its chooser; ``--chooser`` wins over it. The default preset (``extended``,
     whose go-to G3 plans on the success model) gives way to ``thesis`` under ``model`` "full",
     the full transition model; ``--learner extended`` with it is refused by AgentConfig."""
-    name = args.learner or (DEFAULT_LEARNER if default else None)
-    if not args.learner and model == "full":
-        name = "thesis" if default else None
+    name = args.learner or (DEFAULT_LEARNER if default and model != "full" else None)  # None: thesis
     base = dict(PRESETS[name]) if name is not None and (args.learner or name != "thesis") else {}
     out = {**base, **explicit_options(args)}
     if getattr(args, "chooser", None) is not None:
