@@ -23,12 +23,33 @@ FAIL_VALUES = ("none", "stay")  # what a failure is worth in the success model: 
 CONN_REFRESH = 25  # steps between exact recomputations of the reach matrix (conn chooser)
 
 
-def kl(p_old: float, p_new: float) -> float:
-    """Eq 2.4 for the two-outcome distributions of eq 2.8: sum_i P'_i ln(P'_i / P_i)."""
+# The smallest positive double: where an old probability is too small to be represented at all,
+# the surprise of eq 2.4 is taken as if it were this, a large finite number (b (ln b + 744)).
+_SMALLEST = math.ulp(0.0)
+
+
+def kl(p_old: float, p_new: float, q_old: float | None = None) -> float:
+    """Eq 2.4 for the two-outcome distributions of eq 2.8: sum_i P'_i ln(P'_i / P_i).
+
+    ``q_old`` is 1 - p_old computed from the counts (fail / total), which stays positive where
+    ``1.0 - p_old`` rounds to 0. Eq 2.9 shrinks the rarer count a little with every observation
+    of the other: after 715 successes in a row of one state-action (cap 20; 6,591 for a state's
+    record, cap 200) the failure count is below 1e-15 of the success count, p_old is 1.0 in
+    floating point, and the next failure would divide by zero: an infinite reward, NaN values
+    and a crash (seen in a 20,000-iteration run; docs/algorithm.md C20). Only that case reads
+    ``q_old``; every other is computed as before, bit for bit. A count that underflowed to 0 is
+    read as the smallest positive double, and a ratio that would overflow is taken as a
+    difference of logs: the reward is large, never inf.
+    """
     total = 0.0
-    for a, b in ((p_old, p_new), (1.0 - p_old, 1.0 - p_new)):
+    for a, b, exact in ((p_old, p_new, p_old), (1.0 - p_old, 1.0 - p_new, q_old)):
+        a, b = float(a), float(b)  # Python floats: an overflow below is inf, with no warning
         if b > 0.0:
-            total += b * math.log(b / a)
+            if not a > 0.0:
+                a = float(exact) if exact is not None and exact > 0.0 else _SMALLEST
+            ratio = b / a
+            # b / a overflows only for an a of about 1e-307 or less; then the logs are taken apart
+            total += b * (math.log(ratio) if ratio < math.inf else math.log(b) - math.log(a))
     return total
 
 
@@ -39,7 +60,7 @@ def kl_of_update(succ: float, fail: float, success: bool, cap: float) -> tuple[f
     tot = s2 + f2
     if tot > cap:  # eq 2.9: T <- T / sum(T) * max_T; probabilities are kept
         s2, f2 = s2 / tot * cap, f2 / tot * cap
-    return s2, f2, kl(p_old, s2 / (s2 + f2))
+    return s2, f2, kl(p_old, s2 / (s2 + f2), fail / (succ + fail))
 
 
 def _add_pair(succ: float, fail: float, cap: float) -> tuple[float, float, float]:

@@ -103,3 +103,44 @@ def test_bad_parameters():
             Planner(s, **kw)
     with pytest.raises(ValueError, match="not an allowed action"):
         Planner(s).observe(0, 24, 24)
+
+
+def _successes(n: int, cap: float = 20.0) -> tuple[float, float]:
+    s, f = 1.0, 1.0
+    for _ in range(n):
+        s, f, _ = kl_of_update(s, f, True, cap)
+    return s, f
+
+
+def test_a_surprise_after_a_long_streak_is_a_finite_reward():
+    # Eq 2.9 shrinks the failure count with every success: after 715 in a row it is below 1e-15
+    # of the success count, so p_old = succ / total is 1.0 in floating point. The next failure's
+    # gain is eq 2.4 with the exact complement fail / total, not a division by zero.
+    s, f = _successes(715)
+    assert s / (s + f) == 1.0 and f > 0.0
+    s2, f2, gain = kl_of_update(s, f, False, 20.0)
+    p_new, q_old = s2 / (s2 + f2), f / (s + f)
+    expected = p_new * math.log(p_new / 1.0) + (1.0 - p_new) * math.log((1.0 - p_new) / q_old)
+    assert math.isfinite(gain) and gain == pytest.approx(expected, rel=1e-12)
+    assert gain > kl_of_update(10.0, 10.0, False, 20.0)[2] * 10  # a large surprise, as it should be
+    # After 20,000 the failure count is a denormal: b / q_old would overflow, the logs do not.
+    s, f = _successes(20_000)
+    assert 0.0 < f < 1e-300
+    for gain in (kl_of_update(s, f, False, 20.0)[2], kl_of_update(f, s, True, 20.0)[2],
+                 kl_of_update(0.0, 20.0, True, 20.0)[2]):
+        assert math.isfinite(gain) and gain > 30.0
+
+
+def test_the_planner_survives_a_long_streak_then_a_failure():
+    # Seen in a 20,000-iteration run: one state-action succeeding for hundreds of attempts, then
+    # failing, gave an infinite reward, NaN values and "high <= 0" in choose.
+    sp = make_space("5x5")
+    p = Planner(sp)
+    for _ in range(800):
+        p.observe(12, 12, 12)  # staying put, every time
+    out = p.observe(12, 12, 13)
+    assert all(math.isfinite(v) for v in out.values())
+    allowed = p.init
+    assert np.isfinite(p.v).all() and np.isfinite(p.q[allowed]).all()
+    rng = np.random.default_rng(0)
+    assert p.choose(12, rng) in set(int(d) for d in sp.dst[sp.actions(12)])
