@@ -880,6 +880,37 @@ def drift_pairs(source: SettingData, cont: SettingData) -> dict[str, Any]:
             "per_seed": {str(k): {"high": v[0], "fell": v[1]} for k, v in per_seed.items()}, "pairs_fell": fell}
 
 
+def skill_turnover(source: SettingData, cont: SettingData) -> dict[str, Any]:
+    """Per direction, over the seeds both settings hold: how many seeds had it working (success
+    >= THRESHOLD) at the source's last point, at the continuation's last point, and how many
+    gained or lost it in between. Section 6.1.2's "transition conflicts" read as counts: a
+    learner that only trades one skill for another gains about as many as it loses."""
+    first, last = source.spec["eval_at"][-1], cont.spec["eval_at"][-1]
+    later = {c["seed"]: c for c in cont.cells}
+    dirs: dict[str, dict[str, int]] = {}
+    seeds = 0
+    for c in source.cells:
+        nxt = later.get(c["seed"])
+        if nxt is None:
+            continue
+        before, after = direction_rates(c, first), direction_rates(nxt, last)
+        if not before or not after:
+            continue
+        seeds += 1
+        for d, r0 in before.items():
+            r1 = after.get(d)
+            if r0 is None or r1 is None:
+                continue
+            row = dirs.setdefault(d, {"before": 0, "after": 0, "gained": 0, "lost": 0})
+            was, now = r0 >= THRESHOLD, r1 >= THRESHOLD
+            row["before"] += was
+            row["after"] += now
+            row["gained"] += now and not was
+            row["lost"] += was and not now
+    total = {k: sum(r[k] for r in dirs.values()) for k in ("before", "after", "gained", "lost")}
+    return {"from": first, "to": last, "seeds": seeds, "directions": dirs, "total": total}
+
+
 def drifts(settings: list[SettingData]) -> list[tuple[SettingData, SettingData, dict[str, Any]]]:
     """(source, continuation, drift_pairs) for every continuation on the same body (after a
     removed arm a fall is the loss, not drift: Experiment 3's regain table reads those)."""
@@ -913,6 +944,23 @@ def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[
              "target: none falls). Points of the continuation count from where it started.", "",
              *_md_table(["continuation", "source", "source's point", "high pairs", "fell later", "share fell", "target",
                          "per seed (fell / high)", "pairs that fell (first point below)"], rows), ""]
+    turn_rows = []
+    for src_sd, sd, _ in found:
+        t = skill_turnover(src_sd, sd)
+        results.setdefault(sd.name, {})["turnover"] = t
+        if not t["seeds"]:
+            continue
+        tot = t["total"]
+        per = ", ".join(f"{d} +{r['gained']}/−{r['lost']}" for d, r in t["directions"].items() if r["gained"] or r["lost"])
+        turn_rows.append([sd.name, src_sd.name, f"{t['from']} → {t['to']}", str(t["seeds"]), str(tot["before"]),
+                          str(tot["after"]), str(tot["gained"]), str(tot["lost"]), per or "none"])
+    if turn_rows:
+        lines += ["Skills gained and lost: a (seed, direction) pair *works* at a success of at least "
+                  f"{THRESHOLD}; counted at the source's last point and at the continuation's last point, "
+                  "over the seeds both hold (section 6.1.2's transition conflicts: a learner that only trades "
+                  "one skill for another gains about as many pairs as it loses).", "",
+                  *_md_table(["continuation", "source", "points", "seeds", "pairs working before", "after",
+                              "gained", "lost", "per direction (+gained / −lost)"], turn_rows), ""]
     pairs = [(a, b) for i, a in enumerate(found) for b in found[i + 1:]]
     if pairs:
         lines += ["Shares of fallen pairs compared with the two-sided Fisher exact test over pairs. It treats the "
@@ -1292,7 +1340,12 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
         if found:
             lines += [f"Drift (pairs at ≥ {DRIFT_HIGH} at the source's last point that fall below {DRIFT_LOW} later; "
                       "the target is none):", ""]
-            lines += [f"- {sd.name}: {d['fell']} of {d['high']} fell." for _, sd, d in found]
+            for src_sd, sd, d in found:
+                t = skill_turnover(src_sd, sd)
+                turn = (f" Pairs working (≥ {THRESHOLD}) from {t['from']} to {t['to']}: {t['total']['before']} → "
+                        f"{t['total']['after']}, {t['total']['gained']} gained and {t['total']['lost']} lost."
+                        if t["seeds"] else "")
+                lines.append(f"- {sd.name}: {d['fell']} of {d['high']} fell.{turn}")
             lines.append("")
         tl = timing(settings)
         lines += ["Time per cell:", "", *tl[4:]]

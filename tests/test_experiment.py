@@ -696,6 +696,24 @@ def _check_drift(results, lines):
     assert "long vs same: 2 of 3 against 0 of 3 fell, p = 0.400." in text
 
 
+def test_skill_turnover_counts_pairs_gained_and_lost_between_the_last_points():
+    from lab.report import drift_section
+
+    src, long, pt, same = _drift_settings()
+    results: dict = {}
+    lines = drift_section([src, long, pt, same], results)
+    t = results["long"]["turnover"]
+    # 2,000 -> 3,500: seed 0 keeps a and b (c has no rate at 3,500); seed 1 loses b (1.0 -> 0.49),
+    # and its a (0.5 works) has no rate at 3,500
+    assert (t["from"], t["to"], t["seeds"]) == (2000, 3500, 2)
+    assert t["total"] == {"before": 3, "after": 2, "gained": 0, "lost": 1}
+    assert t["directions"]["b"] == {"before": 2, "after": 1, "gained": 0, "lost": 1}
+    assert results["same"]["turnover"]["total"] == {"before": 3, "after": 3, "gained": 0, "lost": 0}
+    text = "\n".join(lines)
+    assert "| long | ref | 2000 → 3500 | 2 | 3 | 2 | 0 | 1 | b +0/−1 |" in text
+    assert "| same | ref | 2000 → 3500 | 2 | 3 | 3 | 0 | 0 | none |" in text
+
+
 def test_the_summary_gives_each_continuation_its_drift(monkeypatch, tmp_path):
     import lab.report as report
 
@@ -704,7 +722,8 @@ def test_the_summary_gives_each_continuation_its_drift(monkeypatch, tmp_path):
     monkeypatch.setattr(report, "load_experiment", lambda d, prefix="": (spec, list(settings)))
     monkeypatch.setattr(report, "timing", lambda s: [""] * 4)
     text = report.summary_markdown([tmp_path])
-    assert "- long: 2 of 3 fell." in text and "- same: 0 of 3 fell." in text and "- PT:" not in text
+    assert "- long: 2 of 3 fell. Pairs working (≥ 0.5) from 2000 to 3500: 3 → 2, 0 gained and 1 lost." in text
+    assert "- same: 0 of 3 fell." in text and "- PT:" not in text
 
 
 def test_posture_time_counts_shares_the_two_most_visited_and_the_commonest_pair(tmp_path):
