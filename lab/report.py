@@ -575,6 +575,43 @@ def plot_p_fail(settings: list[SettingData], path: Path) -> bool:
     return True
 
 
+def plot_goto_over_run(found: list[tuple[SettingData, SettingData, dict[str, Any]]], path: Path) -> bool:
+    """Mean go-to success over seeds at every evaluation point of a source and its continuation,
+    on the iteration axis of the whole run (95 % bootstrap interval; thin lines: single seeds)."""
+    if not found:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    for k, (src_sd, sd, _) in enumerate(found):
+        color = COLORS[k % len(COLORS)]
+        pts = [(src_sd, p, src_sd.start() + p) for p in src_sd.spec["eval_at"]]
+        pts += [(sd, p, sd.start() + p) for p in sd.spec["eval_at"]]
+        seeds = sorted({c["seed"] for c in src_sd.cells} & {c["seed"] for c in sd.cells})
+        by = {(s.name, c["seed"]): c for s in (src_sd, sd) for c in s.cells}
+        ys = np.asarray([[v if (v := mean_goto(by[(s.name, seed)], p)) is not None else np.nan
+                          for s, p, _ in pts] for seed in seeds], dtype=float)
+        if not ys.size:
+            continue
+        xs = [x for _, _, x in pts]
+        for y in ys:
+            ax.plot(xs, y, color=color, lw=0.5, alpha=0.35)
+        mean = np.array([np.nanmean(col) if np.isfinite(col).any() else np.nan for col in ys.T])
+        cis = [bootstrap_ci([v for v in col if np.isfinite(v)]) for col in ys.T]
+        ax.fill_between(xs, [c[0] for c in cis], [c[1] for c in cis], color=color, alpha=0.2, lw=0)
+        ax.plot(xs, mean, "o-", color=color, lw=2,
+                label=f"{src_sd.name} → {sd.name} ({len(seeds)} seed{'' if len(seeds) == 1 else 's'})")
+    ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":")
+    ax.set_xlabel("iteration of the whole run")
+    ax.set_ylabel("mean go-to success (9 tests)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return True
+
+
 def plot_regain(sd: SettingData, path: Path) -> bool:
     if not sd.cells or not sd.spec.get("regain"):
         return False
@@ -925,11 +962,13 @@ def drifts(settings: list[SettingData]) -> list[tuple[SettingData, SettingData, 
     return found
 
 
-def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
-    """Issue 12's drift target, a table over ``drifts(settings)``, and the continuations compared."""
+def drift_section(settings: list[SettingData], results: dict[str, Any], out: Path | None = None) -> list[str]:
+    """Issue 12's drift target, a table over ``drifts(settings)``, and the continuations compared;
+    with ``out``, also goto-run.png, mean go-to over the whole run."""
     found = drifts(settings)
     if not found:
         return []
+    plotted = out is not None and plot_goto_over_run(found, out / "goto-run.png")
     rows = []
     for src, sd, d in found:
         results.setdefault(sd.name, {})["drift"] = d
@@ -944,6 +983,10 @@ def drift_section(settings: list[SettingData], results: dict[str, Any]) -> list[
              "target: none falls). Points of the continuation count from where it started.", "",
              *_md_table(["continuation", "source", "source's point", "high pairs", "fell later", "share fell", "target",
                          "per seed (fell / high)", "pairs that fell (first point below)"], rows), ""]
+    if plotted:
+        lines += ["Mean go-to success at every evaluation point of the source and its continuation, on the "
+                  "iteration axis of the whole run (95 % bootstrap interval over seeds; thin lines: single seeds; "
+                  "fewer trials at the intermediate points):", "", "![go-to over the run](goto-run.png)", ""]
     turn_rows = []
     for src_sd, sd, _ in found:
         t = skill_turnover(src_sd, sd)
@@ -1221,7 +1264,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += posture_section(settings, results)
     lines += grid_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)
-    lines += drift_section(settings, results)
+    lines += drift_section(settings, results, out)
     lines += unit_section(settings, results)
     comps = comparisons(settings)
     lines += comparison_section(comps)

@@ -714,6 +714,17 @@ def test_skill_turnover_counts_pairs_gained_and_lost_between_the_last_points():
     assert "| same | ref | 2000 → 3500 | 2 | 3 | 3 | 0 | 0 | none |" in text
 
 
+def test_the_drift_section_draws_go_to_over_the_whole_run(tmp_path):
+    from lab.report import drift_section
+
+    src, long, pt, same = _drift_settings()
+    lines = drift_section([src, long, pt, same], {}, tmp_path)
+    png = tmp_path / "goto-run.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    assert "![go-to over the run](goto-run.png)" in lines
+    assert not any("goto-run" in line for line in drift_section([src, long, pt, same], {}))  # no out, no plot
+
+
 def test_the_summary_gives_each_continuation_its_drift(monkeypatch, tmp_path):
     import lab.report as report
 
