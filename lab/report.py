@@ -600,16 +600,21 @@ def plot_goto_over_run(found: list[tuple[SettingData, SettingData, dict[str, Any
         ax.fill_between(xs, [c[0] for c in cis], [c[1] for c in cis], color=color, alpha=0.2, lw=0)
         ax.plot(xs, mean, "o-", color=color, lw=2,
                 label=f"{src_sd.name} → {sd.name} ({len(seeds)} seed{'' if len(seeds) == 1 else 's'})")
+    _save_rate_plot(plt, fig, ax, path, "iteration of the whole run", "mean go-to success (9 tests)")
+    return True
+
+
+def _save_rate_plot(plt: Any, fig: Any, ax: Any, path: Path, xlabel: str, ylabel: str) -> None:
+    """A go-to success plot's common finish: the 0.5 line, labels, [0, 1], grid, legend, PNG."""
     ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":")
-    ax.set_xlabel("iteration of the whole run")
-    ax.set_ylabel("mean go-to success (9 tests)")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
-    return True
 
 
 def plot_regain(sd: SettingData, path: Path) -> bool:
@@ -624,18 +629,10 @@ def plot_regain(sd: SettingData, path: Path) -> bool:
         counts = np.sum(~np.isnan(ys), axis=0)
         m = np.where(counts > 0, np.nansum(ys, axis=0) / np.maximum(counts, 1), np.nan)  # no trials: no point
         ax.plot(pts, m, "o-", color=COLORS[k % len(COLORS)], label=d)
-    ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":")
-    ax.set_xlabel("iterations after the arm was removed")
-    ax.set_ylabel("mean go-to success over seeds")
-    ax.set_ylim(-0.02, 1.02)
     ax.set_xscale("symlog", linthresh=50)
     ax.set_xticks(pts)
     ax.set_xticklabels([str(p) for p in pts])
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    _save_rate_plot(plt, fig, ax, path, "iterations after the arm was removed", "mean go-to success over seeds")
     return True
 
 
