@@ -942,7 +942,8 @@ def skill_turnover(source: SettingData, cont: SettingData) -> dict[str, Any]:
             row["gained"] += now and not was
             row["lost"] += was and not now
     total = {k: sum(r[k] for r in dirs.values()) for k in ("before", "after", "gained", "lost")}
-    return {"from": first, "to": last, "seeds": seeds, "directions": dirs, "total": total}
+    return {"from": first, "to": last, "from_iteration": source.start() + first, "to_iteration": cont.start() + last,
+            "seeds": seeds, "directions": dirs, "total": total}
 
 
 def drifts(settings: list[SettingData]) -> list[tuple[SettingData, SettingData, dict[str, Any]]]:
@@ -992,14 +993,16 @@ def drift_section(settings: list[SettingData], results: dict[str, Any], out: Pat
             continue
         tot = t["total"]
         per = ", ".join(f"{d} +{r['gained']}/−{r['lost']}" for d, r in t["directions"].items() if r["gained"] or r["lost"])
-        turn_rows.append([sd.name, src_sd.name, f"{t['from']} → {t['to']}", str(t["seeds"]), str(tot["before"]),
+        turn_rows.append([sd.name, src_sd.name, f"{t['from_iteration']:,} → {t['to_iteration']:,}", str(t["seeds"]),
+                          str(tot["before"]),
                           str(tot["after"]), str(tot["gained"]), str(tot["lost"]), per or "none"])
     if turn_rows:
         lines += ["Skills gained and lost: a (seed, direction) pair *works* at a success of at least "
-                  f"{THRESHOLD}; counted at the source's last point and at the continuation's last point, "
+                  f"{THRESHOLD}; counted at the source's last point and at the continuation's last point "
+                  "(iterations of the whole run), "
                   "over the seeds both hold (section 6.1.2's transition conflicts: a learner that only trades "
                   "one skill for another gains about as many pairs as it loses).", "",
-                  *_md_table(["continuation", "source", "points", "seeds", "pairs working before", "after",
+                  *_md_table(["continuation", "source", "iterations", "seeds", "pairs working before", "after",
                               "gained", "lost", "per direction (+gained / −lost)"], turn_rows), ""]
     pairs = [(a, b) for i, a in enumerate(found) for b in found[i + 1:]]
     if pairs:
@@ -1382,7 +1385,8 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                       "the target is none):", ""]
             for src_sd, sd, d in found:
                 t = skill_turnover(src_sd, sd)
-                turn = (f" Pairs working (≥ {THRESHOLD}) from {t['from']} to {t['to']}: {t['total']['before']} → "
+                turn = (f" Pairs working (≥ {THRESHOLD}) from iteration {t['from_iteration']:,} to "
+                        f"{t['to_iteration']:,}: {t['total']['before']} → "
                         f"{t['total']['after']}, {t['total']['gained']} gained and {t['total']['lost']} lost."
                         if t["seeds"] else "")
                 lines.append(f"- {sd.name}: {d['fell']} of {d['high']} fell.{turn}")

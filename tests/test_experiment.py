@@ -706,12 +706,13 @@ def test_skill_turnover_counts_pairs_gained_and_lost_between_the_last_points():
     # 2,000 -> 3,500: seed 0 keeps a and b (c has no rate at 3,500); seed 1 loses b (1.0 -> 0.49),
     # and its a (0.5 works) has no rate at 3,500
     assert (t["from"], t["to"], t["seeds"]) == (2000, 3500, 2)
+    assert (t["from_iteration"], t["to_iteration"]) == (2000, 3500)  # no start_iteration in these cells
     assert t["total"] == {"before": 3, "after": 2, "gained": 0, "lost": 1}
     assert t["directions"]["b"] == {"before": 2, "after": 1, "gained": 0, "lost": 1}
     assert results["same"]["turnover"]["total"] == {"before": 3, "after": 3, "gained": 0, "lost": 0}
     text = "\n".join(lines)
-    assert "| long | ref | 2000 → 3500 | 2 | 3 | 2 | 0 | 1 | b +0/−1 |" in text
-    assert "| same | ref | 2000 → 3500 | 2 | 3 | 3 | 0 | 0 | none |" in text
+    assert "| long | ref | 2,000 → 3,500 | 2 | 3 | 2 | 0 | 1 | b +0/−1 |" in text
+    assert "| same | ref | 2,000 → 3,500 | 2 | 3 | 3 | 0 | 0 | none |" in text
 
 
 def test_the_drift_section_draws_go_to_over_the_whole_run(tmp_path):
@@ -733,7 +734,7 @@ def test_the_summary_gives_each_continuation_its_drift(monkeypatch, tmp_path):
     monkeypatch.setattr(report, "load_experiment", lambda d, prefix="": (spec, list(settings)))
     monkeypatch.setattr(report, "timing", lambda s: [""] * 4)
     text = report.summary_markdown([tmp_path])
-    assert "- long: 2 of 3 fell. Pairs working (≥ 0.5) from 2000 to 3500: 3 → 2, 0 gained and 1 lost." in text
+    assert "- long: 2 of 3 fell. Pairs working (≥ 0.5) from iteration 2,000 to 3,500: 3 → 2, 0 gained and 1 lost." in text
     assert "- same: 0 of 3 fell." in text and "- PT:" not in text
 
 
