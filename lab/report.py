@@ -91,6 +91,8 @@ def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[Set
                 res["targets"] = eval_targets(res)
             if "failed_moves" not in res:
                 res["failed_moves"] = failed_moves(res, p.parent)
+            if "roll_failures" not in res:
+                res["roll_failures"] = roll_failures(res, p.parent)
             left_goal_from_records(res, p.parent)
             (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
         settings.append(sd)
@@ -197,6 +199,60 @@ def failed_moves(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
             c[0] += 1
             c[1 if landed == goal else 2 if landed == st else 3] += 1
     return {"failures": len(failed), "moves": sum(c[0] for c in counts.values()), "counts": counts}
+
+
+def roll_failures(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
+    """The roll trials at the cell's last evaluation point, from its eval-P.json records: how many
+    succeeded, how many sat up on the way (a roll that sits up is no roll, lab.evaluate), how many
+    made every leg and sat up in between, and the first leg that failed, with the posture the body
+    ended in (``from->to ended posture``). None where there are no roll records."""
+    p = last_point(res)
+    records = eval_records(cell_dir, p) if p is not None else None
+    rolls = [r for r in records or [] if isinstance(r, dict) and str(r.get("direction", "")).startswith("roll")
+             and "legs" in r]
+    if not rolls:
+        return None
+    first: dict[str, int] = {}
+    for r in rolls:
+        failed = [leg for leg in r["legs"] if not leg.get("success")]
+        if failed:
+            key = f"{failed[0]['from']}->{failed[0]['to']} ended {failed[0].get('final_posture')}"
+            first[key] = first.get(key, 0) + 1
+    return {"trials": len(rolls), "successes": sum(bool(r.get("success")) for r in rolls),
+            "sat_up": sum(bool(r.get("sat_up")) for r in rolls),
+            "legs_done_sat_up": sum(bool(r.get("sat_up")) and all(leg.get("success") for leg in r["legs"])
+                                    for r in rolls),
+            "first_failed_leg": first}
+
+
+def roll_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
+    """Why the rolls fail, per setting at its last point, summed over seeds (roll_failures)."""
+    rows = []
+    for sd in settings:
+        got = [c["roll_failures"] for c in sd.cells if c.get("roll_failures")]
+        if not got:
+            continue
+        tot = {k: sum(g[k] for g in got) for k in ("trials", "successes", "sat_up", "legs_done_sat_up")}
+        first: dict[str, int] = {}
+        for g in got:
+            for k, v in g["first_failed_leg"].items():
+                first[k] = first.get(k, 0) + v
+        top = sorted(first.items(), key=lambda kv: (-kv[1], kv[0]))[:3]
+        results.setdefault(sd.name, {})["roll_failures"] = {**tot, "seeds": len(got), "first_failed_leg": first}
+        n = tot["trials"]
+        rows.append([sd.name, str(n), str(tot["successes"]), f"{tot['sat_up']} ({100 * tot['sat_up'] / n:.0f} %)",
+                     str(tot["legs_done_sat_up"]), ", ".join(f"{k} {v}" for k, v in top) or "–"])
+    if not rows:
+        return []
+    return ["## Why the rolls fail", "",
+            "At the last evaluation point, summed over seeds and trials, the roll tests (back → side → belly → other "
+            "side → back, one go-to per leg): a roll fails when a leg fails or when the body sits up on the way "
+            "(sitting or standing, by the simulator's ground truth: sitting up is not rolling over). *Every leg, but "
+            "sat up*: the four "
+            "go-tos reached their postures and the body sat up in between. *First failed leg*: the commonest, with the "
+            "posture the body ended that leg in.", "",
+            *_md_table(["setting", "roll trials", "succeeded", "sat up on the way", "every leg, but sat up",
+                        "first failed leg (commonest three)"], rows), ""]
 
 
 def failed_moves_section(settings: list[SettingData], results: dict[str, Any]) -> list[str]:
@@ -1261,6 +1317,7 @@ def build_report(dirs: list[Path], out: Path, pool: bool = False) -> tuple[str, 
     lines += belief_section(settings, results)
     lines += left_goal_section(settings, results)
     lines += failed_moves_section(settings, results)
+    lines += roll_section(settings, results)
     lines += posture_section(settings, results)
     lines += grid_section(settings, results)
     lines += regain_section(settings, rows_data, results, out)

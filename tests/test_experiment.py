@@ -696,6 +696,35 @@ def _check_drift(results, lines):
     assert "long vs same: 2 of 3 against 0 of 3 fell, p = 0.400." in text
 
 
+def test_roll_failures_count_sitting_up_and_the_first_failed_leg(tmp_path):
+    from lab.report import SettingData, roll_failures, roll_section
+
+    def leg(a, b, ok, end):
+        return {"from": a, "to": b, "success": ok, "final_posture": end}
+
+    full = [leg("back", "right", True, "right"), leg("right", "belly", True, "belly"),
+            leg("belly", "left", True, "left"), leg("left", "back", True, "back")]
+    records = [
+        {"direction": "roll cw", "success": True, "sat_up": False, "legs": full},
+        {"direction": "roll cw", "success": False, "sat_up": True, "legs": full},  # every leg, but sat up
+        {"direction": "roll ccw", "success": False, "sat_up": True,
+         "legs": [leg("back", "left", False, "sitting")]},
+        {"direction": "roll ccw", "success": False, "sat_up": False,
+         "legs": [leg("back", "left", True, "left"), leg("left", "belly", False, "back")]},
+        {"direction": "back->belly", "success": False, "steps": []},  # not a roll
+    ]
+    (tmp_path / "eval-2000.json").write_text(json.dumps(records))
+    cell = {"seed": 0, "evals": {"2000": {"directions": {}}}}
+    got = roll_failures(cell, tmp_path)
+    assert got == {"trials": 4, "successes": 1, "sat_up": 2, "legs_done_sat_up": 1,
+                   "first_failed_leg": {"back->left ended sitting": 1, "left->belly ended back": 1}}
+    assert roll_failures({"seed": 0, "evals": {}}, tmp_path) is None
+    results: dict = {}
+    lines = roll_section([SettingData("a", {"name": "a"}, cells=[{**cell, "roll_failures": got}] * 2)], results)
+    assert results["a"]["roll_failures"]["trials"] == 8 and results["a"]["roll_failures"]["legs_done_sat_up"] == 2
+    assert "| a | 8 | 2 | 4 (50 %) | 2 | back->left ended sitting 2, left->belly ended back 2 |" in lines
+
+
 def test_skill_turnover_counts_pairs_gained_and_lost_between_the_last_points():
     from lab.report import drift_section
 
