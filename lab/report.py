@@ -89,10 +89,10 @@ def load_experiment(d: Path, prefix: str = "") -> tuple[dict[str, Any], list[Set
                 res["postures"] = posture_time(p.parent / METRICS_NAME)
             if "targets" not in res:
                 res["targets"] = eval_targets(res)
-            if "failed_moves" not in res:
-                res["failed_moves"] = failed_moves(res, p.parent)
-            if "roll_failures" not in res:
-                res["roll_failures"] = roll_failures(res, p.parent)
+            if "failed_moves" not in res or "roll_failures" not in res:
+                records = last_records(res, p.parent)  # read once for both summaries
+                res.setdefault("failed_moves", failed_moves(records))
+                res.setdefault("roll_failures", roll_failures(records))
             left_goal_from_records(res, p.parent)
             (sd.cells if res.get("status") == "ok" else sd.bad).append(res)
         settings.append(sd)
@@ -179,13 +179,17 @@ def eval_targets(res: dict[str, Any]) -> dict[str, int] | None:
     return {k: int(v) for k, v in targets.items()} if targets else None
 
 
-def failed_moves(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
-    """The moves of the failed one-way go-tos (not the rolls) at the cell's last evaluation point,
-    from its eval-P.json records (their ``steps``: start state, goal, posture sent, state landed
+def last_records(res: dict[str, Any], cell_dir: Path) -> list[Any] | None:
+    """The eval-P.json records of the cell's last evaluation point, or None (no point, no file)."""
+    p = last_point(res)
+    return eval_records(cell_dir, p) if p is not None else None
+
+
+def failed_moves(records: list[Any] | None) -> dict[str, Any] | None:
+    """The moves of the failed one-way go-tos (not the rolls) in a cell's last evaluation point's
+    records (``last_records``; their ``steps``: start state, goal, posture sent, state landed
     in), counted per (start, goal, posture sent) with how each ended: in its goal, where it
     started, or elsewhere. None for records without steps (evaluated before they were kept)."""
-    p = last_point(res)
-    records = eval_records(cell_dir, p) if p is not None else None
     if records is None:
         return None
     failed = [r for r in records if isinstance(r, dict) and "direction" in r and not r["direction"].startswith("roll")
@@ -201,13 +205,11 @@ def failed_moves(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
     return {"failures": len(failed), "moves": sum(c[0] for c in counts.values()), "counts": counts}
 
 
-def roll_failures(res: dict[str, Any], cell_dir: Path) -> dict[str, Any] | None:
-    """The roll trials at the cell's last evaluation point, from its eval-P.json records: how many
+def roll_failures(records: list[Any] | None) -> dict[str, Any] | None:
+    """The roll trials in a cell's last evaluation point's records (``last_records``): how many
     succeeded, how many sat up on the way (a roll that sits up is no roll, lab.evaluate), how many
     made every leg and sat up in between, and the first leg that failed, with the posture the body
     ended in (``from->to ended posture``). None where there are no roll records."""
-    p = last_point(res)
-    records = eval_records(cell_dir, p) if p is not None else None
     rolls = [r for r in records or [] if isinstance(r, dict) and str(r.get("direction", "")).startswith("roll")
              and "legs" in r]
     if not rolls:

@@ -697,7 +697,7 @@ def _check_drift(results, lines):
 
 
 def test_roll_failures_count_sitting_up_and_the_first_failed_leg(tmp_path):
-    from lab.report import SettingData, roll_failures, roll_section
+    from lab.report import SettingData, last_records, roll_failures, roll_section
 
     def leg(a, b, ok, end):
         return {"from": a, "to": b, "success": ok, "final_posture": end}
@@ -715,10 +715,10 @@ def test_roll_failures_count_sitting_up_and_the_first_failed_leg(tmp_path):
     ]
     (tmp_path / "eval-2000.json").write_text(json.dumps(records))
     cell = {"seed": 0, "evals": {"2000": {"directions": {}}}}
-    got = roll_failures(cell, tmp_path)
+    got = roll_failures(last_records(cell, tmp_path))
     assert got == {"trials": 4, "successes": 1, "sat_up": 2, "legs_done_sat_up": 1,
                    "first_failed_leg": {"back->left ended sitting": 1, "left->belly ended back": 1}}
-    assert roll_failures({"seed": 0, "evals": {}}, tmp_path) is None
+    assert roll_failures(last_records({"seed": 0, "evals": {}}, tmp_path)) is None
     results: dict = {}
     lines = roll_section([SettingData("a", {"name": "a"}, cells=[{**cell, "roll_failures": got}] * 2)], results)
     assert results["a"]["roll_failures"]["trials"] == 8 and results["a"]["roll_failures"]["legs_done_sat_up"] == 2
