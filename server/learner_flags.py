@@ -113,6 +113,8 @@ PARAMETERS: dict[str, tuple[str, str]] = {
     "lam": ("--lam", "mass decay of a failed goal, eq 2.18 (thesis 0.8)"),
     "max_ts": ("--max-ts", "cap of the transitions recorded per goal state, eq 2.9 (thesis 200)"),
     "max_tsa": ("--max-tsa", "cap of the transitions recorded per state-action, eq 2.9 (thesis 20)"),
+    "xi": ("--xi", "generalisation decay of eq 2.26: a neighbour k grid steps away gets e^(-xi k) of a "
+                   "datapoint's mass (thesis ln 100 = 4.605)"),
 }
 
 
@@ -127,7 +129,7 @@ def _finite(text: str) -> float:
 
 
 def add_parameter_arguments(p: argparse.ArgumentParser) -> None:
-    """``--gamma``, ``--lam``, ``--max-ts``, ``--max-tsa``: the thesis's parameters (PARAMETERS);
+    """``--gamma``, ``--lam``, ``--max-ts``, ``--max-tsa``, ``--xi``: the thesis's parameters (PARAMETERS);
     their ranges are brain.AgentConfig's, whose message names the parameter."""
     g = p.add_argument_group("thesis parameters (section 3.2.1; docs/algorithm.md, \"Parameters\")")
     for name, (flag, text) in PARAMETERS.items():

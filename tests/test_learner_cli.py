@@ -205,15 +205,15 @@ def test_train_defaults_to_the_extended_preset_which_keeps_the_runs_chooser(tmp_
 
 def test_thesis_parameter_flags_reach_the_brain_and_bad_values_get_one_line(tmp_path: Path, capsys):
     run = tmp_path / "caps"
-    p = _train(capsys, run, "--max-tsa", "100", "--max-ts", "1000", "--gamma", "0.95", "--lam", "0.7")
+    p = _train(capsys, run, "--max-tsa", "100", "--max-ts", "1000", "--gamma", "0.95", "--lam", "0.7", "--xi", "2.5")
     assert p.returncode == 0, p.stderr
     cfg = _agent_cfg(run)
-    assert (cfg["max_tsa"], cfg["max_ts"], cfg["gamma"], cfg["lam"]) == (100, 1000, 0.95, 0.7)
+    assert (cfg["max_tsa"], cfg["max_ts"], cfg["gamma"], cfg["lam"], cfg["xi"]) == (100, 1000, 0.95, 0.7, 2.5)
     assert cfg["learner"] == "extended"  # parameters are not learner options: still the (default) preset
     header, arrays = read_checkpoint(run / "brain.npz")
     agent = Agent.from_state(header["agent"], arrays)  # the brain that continues uses them
-    assert (agent.planner.max_tsa, agent.planner.max_ts, agent.planner.gamma, agent.som.lam) == (
-        100, 1000, 0.95, 0.7)
+    assert (agent.planner.max_tsa, agent.planner.max_ts, agent.planner.gamma, agent.som.lam, agent.som.xi) == (
+        100, 1000, 0.95, 0.7, 2.5)
     thesis = tmp_path / "thesis"
     assert _train(capsys, thesis, "--learner", "thesis").returncode == 0
     assert _agent_cfg(thesis)["learner"] == "thesis"
@@ -224,10 +224,11 @@ def test_thesis_parameter_flags_reach_the_brain_and_bad_values_get_one_line(tmp_
     assert _agent_cfg(more)["max_tsa"] == 40 and _agent_cfg(more)["max_ts"] == 200
     _one_error_line(_train(capsys, tmp_path / "a", "--gamma", "1"), "gamma must be in [0, 1)")
     _one_error_line(_train(capsys, tmp_path / "b", "--max-tsa", "1"), "max_tsa must be >= 2")
+    _one_error_line(_train(capsys, tmp_path / "d", "--xi", "-1"), "xi must be finite and >= 0")
     with pytest.raises(SystemExit) as exc:
         _train(capsys, tmp_path / "c", "--lam", "nan")
     assert exc.value.code == 2 and "--lam" in capsys.readouterr().err
-    assert not any((tmp_path / d).exists() for d in "abc")
+    assert not any((tmp_path / d).exists() for d in "abcd")
 
 
 def test_run_parameter_flags_merge_into_agent_settings(tmp_path: Path):
