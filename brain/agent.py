@@ -52,6 +52,13 @@ class AgentConfig:
     # G3w (beyond the thesis): how many learned outcomes one of the go-to's own counts as in G3's
     # P' (1: as one, G3 itself). Chosen only by an experiment's rule (docs/algorithm.md, G3).
     goto_adapt_weight: float = 1.0
+    # G4 (beyond the thesis; section 6.2.5 and 7.2's "use the full probability matrix"): the
+    # planner also records where each failed attempt led, T(s_i, s_g, s_f), as the full model
+    # does, without learning from it (record_outcomes: every learning decision stays the
+    # thesis's), and a go-to values where failures lead with it (goto_full), as the full
+    # model's go-to does.
+    record_outcomes: bool = False
+    goto_full: bool = False
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -137,6 +144,12 @@ class AgentConfig:
              "False with transition_model 'full' (the full model plans where failures lead)"),
             ("goto_adapt", not (self.goto_adapt and self.transition_model == "full"),
              "False with transition_model 'full' (G3, in the extended learner, adapts the success model's P_SA)"),
+            ("record_outcomes", not (self.record_outcomes and self.transition_model == "full"),
+             "False with transition_model 'full' (the full model records where failures lead already)"),
+            ("goto_full", not self.goto_full or (self.record_outcomes and self.transition_model == "success"),
+             "True only with record_outcomes on the success model (G4 plans on the outcomes it recorded)"),
+            ("goto_full", not (self.goto_full and (self.goto_adapt or self.goto_retry)),
+             "False with goto_adapt or goto_retry (they plan on the success model's P_SA)"),
             ("goto_adapt_weight", math.isfinite(self.goto_adapt_weight) and self.goto_adapt_weight > 0,
              "a finite number > 0"),
             ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,
@@ -289,7 +302,8 @@ class Agent:
         self.planner = Planner(self.space, chooser=cfg.chooser, gamma=cfg.gamma, max_ts=cfg.max_ts,
                                max_tsa=cfg.max_tsa, transition_model=cfg.transition_model,
                                vi_tol=cfg.vi_tol, vi_max_sweeps=cfg.vi_max_sweeps,
-                               ts_init=cfg.ts_init, fail_value=cfg.fail_value)
+                               ts_init=cfg.ts_init, fail_value=cfg.fail_value,
+                               record_outcomes=cfg.record_outcomes)
         self.edges = (EdgePostures(self.space, cfg.dim_x, cfg.lam, cfg.edge_threshold, cfg.edge_x)
                       if cfg.edge_postures else None)
         # What the pending move is (L1 only): "node" (GetTarget around x_g), "edge" (around
@@ -510,7 +524,7 @@ class Agent:
     def _goto_q_toward(self, target: int, p: np.ndarray | None = None) -> np.ndarray:
         """Q of the go-to reward toward ``target`` (section 3.2.5; G2's retries if on; on P_SA
         ``p`` instead of the learned one if given, as G3 does)."""
-        return self.planner.goto_values(target, retry=self.config.goto_retry, p=p)[1]
+        return self.planner.goto_values(target, retry=self.config.goto_retry, p=p, full=self.config.goto_full)[1]
 
     def stop_goto(self) -> None:
         """Cancel a go-to; learning resumes with the next step."""

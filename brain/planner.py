@@ -83,7 +83,7 @@ class Planner:
     def __init__(self, space: StateSpace, chooser: str = "ac", gamma: float = 0.9,
                  max_ts: float = 200, max_tsa: float = 20, transition_model: str = "success",
                  vi_tol: float = 1e-6, vi_max_sweeps: int = 100, ts_init: str = "once",
-                 fail_value: str = "none") -> None:
+                 fail_value: str = "none", record_outcomes: bool = False) -> None:
         if chooser not in CHOOSERS:
             raise ValueError(f"chooser must be one of {CHOOSERS}, got {chooser!r}")
         if not 0.0 <= gamma < 1.0:
@@ -101,12 +101,18 @@ class Planner:
         if fail_value == "stay" and transition_model == "full":
             raise ValueError("fail_value='stay' is for the success model; the full model already "
                              "values where failures lead")
+        if record_outcomes and transition_model == "full":
+            raise ValueError("record_outcomes is for the success model; the full model records where "
+                             "failures lead already")
         if int(vi_max_sweeps) != vi_max_sweeps or vi_max_sweeps < 1:
             raise ValueError(f"vi_max_sweeps must be an integer >= 1, got {vi_max_sweeps}")
         self.space, self.chooser, self.gamma = space, chooser, float(gamma)
         self.max_ts, self.max_tsa, self.model = float(max_ts), float(max_tsa), transition_model
         self.vi_tol, self.vi_max_sweeps = float(vi_tol), int(vi_max_sweeps)
         self.ts_init, self.fail_value = ts_init, fail_value
+        # Where failures led, T(s_i, s_g, s_f): the full model's record, learnt by it; with
+        # record_outcomes (G4) the success model keeps it too, for go-to only.
+        self.outcomes = transition_model == "full" or bool(record_outcomes)
         n, m = space.n, space.m
         self.src, self.dst, self.starts = space.src, space.dst, space.starts
         # Initiation (sections 2.1.6 and 3.2.2): one success and one failure to the state
@@ -138,12 +144,12 @@ class Planner:
         self.reach_age = np.zeros(1, dtype=np.int64)  # observations since the exact recomputation
         self.v = np.zeros(n)
         self.q = np.zeros(m)
-        # Sparse failure outcomes T(s_i, s_g, s_f), f != g, only for the full model.
+        # Sparse failure outcomes T(s_i, s_g, s_f), f != g: the full model's, or G4's record.
         self.fo_edge = np.zeros(0, dtype=np.int64)
         self.fo_dst = np.zeros(0, dtype=np.int64)
         self.fo_cnt = np.zeros(0)
         self._fo_index: dict[tuple[int, int], int] = {}
-        if self.model == "full":
+        if self.outcomes:
             for e in np.flatnonzero(self.init):
                 self._init_failure_outcomes(int(e))
         self.sweeps_last = 0
@@ -178,14 +184,14 @@ class Planner:
             g = int(self.dst[e])
             self.ts_succ[g], self.ts_fail[g], _ = _add_pair(self.ts_succ[g], self.ts_fail[g], self.max_ts)
         self.r_sa[e] = expected_gain(1.0, 1.0, self.max_tsa)
-        if self.model == "full":
+        if self.outcomes:
             self._init_failure_outcomes(e)
 
     def _record(self, e: int, success: bool, f: int) -> float:
         """One observation of state-action e; returns its KL gain."""
         s2, f2, gain = kl_of_update(self.succ[e], self.fail[e], success, self.max_tsa)
         scale = (s2 + f2) / (self.succ[e] + self.fail[e] + 1.0)  # < 1 only when eq 2.9 fired
-        if self.model == "full":
+        if self.outcomes:
             if not success:
                 self._add_outcome(e, f, 1.0)
             if scale < 1.0:
@@ -292,19 +298,20 @@ class Planner:
         return np.divide(acc, tot, out=np.zeros_like(acc), where=tot > 0)
 
     def solve(self, reward: np.ndarray, v0: np.ndarray, fail_value: str | None = None,
-              p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+              p: np.ndarray | None = None, full: bool | None = None) -> tuple[np.ndarray, np.ndarray, int]:
         """Value iteration on eq 2.2, warm-started from v0.
 
         Q(s_i, s_g) = P(s_i, s_g) (R(s_i, s_g) + gamma V(s_g)): a failure contributes nothing in
         the success/failure model (as in the author's later code); the full model adds
         gamma * sum_f P(s_i, s_g, s_f) V(s_f) over where failures actually led.
         V(s) = max over allowed actions of Q(s, a) (eq 2.3). Each sweep costs O(M).
-        ``p`` replaces the learned P(s_i, s_g) (G3's go-to; the success model only).
+        ``p`` replaces the learned P(s_i, s_g) (G3's go-to; the success model only). ``full``
+        True plans with the recorded failure outcomes on the success model too (G4's go-to).
         """
         p = self.p_success() if p is None else p
         allowed = self.init
-        stay = self.model == "success" and (fail_value or self.fail_value) == "stay"
-        full = self.model == "full"
+        full = self.model == "full" or bool(full)
+        stay = not full and self.model == "success" and (fail_value or self.fail_value) == "stay"
         gamma, dst, starts, tol = self.gamma, self.dst, self.starts, self.vi_tol
         # The sweep below is q = p (R + gamma V(s_g)), then blocked actions -> -inf and V = the
         # max per state, written in place with buffers made once: M is small (169 on 5x5), so
@@ -357,16 +364,22 @@ class Planner:
         pick = best[0] if len(best) == 1 else best[rng.integers(len(best))]
         return int(self.dst[acts[pick]])
 
-    def goto_values(self, target: int, retry: bool = False,
-                    p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def goto_values(self, target: int, retry: bool = False, p: np.ndarray | None = None,
+                    full: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Section 3.2.5: the only reward is arriving at the target; P is the learned P_SA.
 
         ``retry`` (G2): a failed attempt keeps gamma V(s_i), as L6b's ``fail_value="stay"``,
         for this plan only: the go-to values a transition with the retries it may take.
         ``p`` (G3): plan on these success probabilities instead of the learned P_SA.
+        ``full`` (G4): value where failed attempts led too, from the recorded outcomes
+        (``record_outcomes``), as the full model's go-to does; learning is unchanged.
         """
+        if full and not self.outcomes:
+            raise ValueError("a go-to on the failure outcomes (goto_full) needs a brain that recorded them "
+                             "(record_outcomes, or the full model)")
         reward = (self.dst == target).astype(float)
-        v, q, _ = self.solve(reward, np.zeros(self.space.n), fail_value="stay" if retry else None, p=p)
+        v, q, _ = self.solve(reward, np.zeros(self.space.n), fail_value="stay" if retry else None, p=p,
+                             full=full or None)
         return v, q
 
     def reach_probability(self, target: int, q: np.ndarray, horizon: int,

@@ -242,7 +242,7 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 # The names of go-to settings an evaluation may use instead of the brain's own: `curiosom
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
-              "adapt": ("goto_adapt", True)}
+              "adapt": ("goto_adapt", True), "full": ("goto_full", True)}
 GOTO_WEIGHT = "adapt-weight="  # "adapt-weight=K": G3w's goto_adapt_weight K (with "adapt")
 # AgentConfig fields that only go-to reads
 GOTO_OVERRIDES = (*(f for f, _ in GOTO_FLAGS.values()), "goto_adapt_weight")
@@ -691,6 +691,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goto-adapt", action="store_true",
                    help="G3: each go-to attempt's outcome is counted in that go-to's own P_SA and the plan "
                         "solved again (goto_adapt=True)")
+    p.add_argument("--goto-full", action="store_true",
+                   help="G4: go-to values where failed attempts led, as the brain recorded them (goto_full=True; "
+                        "a brain trained with --record-outcomes)")
     p.add_argument("--goto-adapt-weight", type=float, default=None, metavar="K",
                    help="G3w: one of the go-to's own outcomes counts as K learned ones (goto_adapt_weight; "
                         "with G3, the brain's or --goto-adapt)")

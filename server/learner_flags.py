@@ -99,6 +99,12 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--goto-adapt", action="store_true", default=None,
                    help="G3: a go-to counts its own attempts in its copy of P_SA and plans again after each "
                         "(learning unchanged)")
+    g.add_argument("--record-outcomes", action="store_true", default=None,
+                   help="G4's record: the brain also keeps where each failed attempt led (the full model's "
+                        "T(s_i, s_g, s_f)) without learning from it")
+    g.add_argument("--goto-full", action="store_true", default=None,
+                   help="G4: a go-to values where failed attempts led, from that record (needs --record-outcomes; "
+                        "not with --goto-adapt or --goto-retry)")
     g.add_argument("--goto-adapt-weight", type=_positive, default=None, metavar="K",
                    help="G3w: one of the go-to's own outcomes counts as K learned ones in G3's plan "
                         "(default 1; needs --goto-adapt)")

@@ -879,3 +879,90 @@ def test_goto_adapt_weight_makes_the_go_tos_own_failures_count_more():
     for bad in (True, "3"):  # the shared check of every numeric field (_NUMBERS)
         with pytest.raises(ValueError, match="goto_adapt_weight must be a number, got"):
             AgentConfig(goto_adapt=True, goto_adapt_weight=bad)
+
+
+# -- G4: a go-to that values where failures lead (the full model's record, learning unchanged) --
+def test_recorded_outcomes_leave_learning_the_thesiss_and_are_the_full_models_record():
+    """record_outcomes: every state, goal, posture and learned array is the thesis learner's bit
+    for bit; the failure outcomes kept are the ones the full model keeps on the same moves."""
+    thesis = run(Agent(AgentConfig(grid="5x5", chooser="ac")), steps=200, goto_at=-1)
+    agent = Agent(AgentConfig(grid="5x5", chooser="ac", record_outcomes=True))
+    now = run(agent, steps=200, goto_at=-1)
+    for k in thesis:
+        if not k.startswith("ckpt.planner.fo_"):
+            assert np.array_equal(now[k], thesis[k]), k
+    assert len(thesis["ckpt.planner.fo_cnt"]) == 0
+    pl = agent.planner
+    assert len(pl.fo_cnt) > 20 and np.all(pl.fo_cnt > 0)
+    # the full model records the same thing from the same observations
+    full = Planner(agent.space, transition_model="full")
+    rec = Planner(agent.space, record_outcomes=True)
+    for i, g, f in [(12, 13, 12), (12, 13, 7), (12, 13, 13), (12, 12, 17), (7, 12, 12)]:
+        for p in (full, rec):
+            p.observe(i, g, f)
+    for k in ("fo_edge", "fo_dst", "fo_cnt", "succ", "fail"):
+        assert np.array_equal(getattr(full, k), getattr(rec, k)), k
+
+
+def _g4_world(goto_full: bool) -> tuple[Agent, int, int]:
+    """From 12 to a neighbour t: directly at P = 0.45, where every failure lands in m, from which
+    t is reached at P = 0.9; or through m first (P = 0.6). The success model prefers m first
+    (0.6 * gamma * 0.9 = 0.486 against 0.45); counting where failures lead (direct: 0.45 +
+    0.55 gamma V(m), about 0.94; through m about 0.87), G4 tries t directly."""
+    cfg = AgentConfig(dim_x=3, record_outcomes=True, goto_full=goto_full)
+    a = agent_at(cfg, 12)
+    sp, pl = a.space, a.planner
+    t = int(pl.dst[sp.actions(12)[0]])
+    m = next(int(pl.dst[e]) for e in sp.actions(12) if int(pl.dst[e]) not in (t, 12)
+             and any(int(pl.dst[f]) == t for f in sp.actions(int(pl.dst[e]))))
+    pl.init[:], pl.succ[:], pl.fail[:] = True, 0.0, 20.0
+    pl.fo_edge, pl.fo_dst, pl.fo_cnt, pl._fo_index = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                                      np.zeros(0), {})
+    for e in range(sp.m):  # every other failure stays where it started
+        pl._add_outcome(e, int(pl.src[e]), 20.0)
+    for (s, g), (k, n, to) in {(12, t): (9, 11, m), (12, m): (12, 8, 12), (m, t): (18, 2, m)}.items():
+        e = sp.edge(s, g)
+        pl.succ[e], pl.fail[e] = float(k), float(n)
+        pl.fo_cnt[pl.fo_edge == e] = 0.0
+        pl._add_outcome(e, to, float(n))
+    a.visits[t] = 1
+    a.pending = None
+    return a, t, m
+
+
+@pytest.mark.parametrize("goto_full", [False, True])
+def test_goto_full_values_where_a_failed_attempt_leads(goto_full):
+    a, t, m = _g4_world(goto_full)
+    q = a._goto_q_toward(t)
+    sp = a.space
+    direct, via = q[sp.edge(12, t)], q[sp.edge(12, m)]
+    assert (direct > via) == goto_full
+    a.start_goto(t, max_steps=5)
+    res = a.step(np.zeros(3), sp.g[12])
+    assert res.mode == "goto" and res.next_goal == (t if goto_full else m)
+
+
+def test_goto_full_needs_the_record_and_is_refused_with_g2_g3_and_the_full_model():
+    for kw, field in ((dict(goto_full=True), "goto_full"),
+                      (dict(goto_full=True, record_outcomes=True, goto_adapt=True), "goto_full"),
+                      (dict(goto_full=True, record_outcomes=True, goto_retry=True), "goto_full"),
+                      (dict(record_outcomes=True, transition_model="full"), "record_outcomes")):
+        with pytest.raises(ValueError, match=field):
+            AgentConfig(**kw)
+    with pytest.raises(ValueError, match="recorded"):
+        Planner(make_space("5x5")).goto_values(3, full=True)
+
+
+def test_recorded_outcomes_survive_a_checkpoint_and_a_thesis_brain_converts():
+    agent = Agent(AgentConfig(grid="5x5", record_outcomes=True, goto_full=True))
+    run(agent, steps=120, goto_at=-1)
+    header, arrays = agent.to_state()
+    back = Agent.from_state(json.loads(json.dumps(header)), arrays)
+    for k in ("fo_edge", "fo_dst", "fo_cnt"):
+        assert np.array_equal(getattr(back.planner, k), getattr(agent.planner, k)), k
+    assert back.planner._fo_index == agent.planner._fo_index
+    t = int(np.argmax(agent.som.m))
+    assert np.array_equal(back._goto_q_toward(t), agent._goto_q_toward(t))
+    # a thesis checkpoint continues recording from now on
+    want = AgentConfig(grid="5x5", record_outcomes=True)
+    assert reconcile(AgentConfig(grid="5x5"), want).record_outcomes is True
