@@ -147,7 +147,7 @@ class AgentConfig:
             ("record_outcomes", not (self.record_outcomes and self.transition_model == "full"),
              "False with transition_model 'full' (the full model records where failures lead already)"),
             ("goto_full", not self.goto_full or (self.record_outcomes and self.transition_model == "success"),
-             "True only with record_outcomes on the success model (G4 plans on the outcomes it recorded)"),
+             "False without record_outcomes on the success model (G4 plans on the outcomes the brain recorded)"),
             ("goto_full", not (self.goto_full and (self.goto_adapt or self.goto_retry)),
              "False with goto_adapt or goto_retry (they plan on the success model's P_SA)"),
             ("goto_adapt_weight", math.isfinite(self.goto_adapt_weight) and self.goto_adapt_weight > 0,

@@ -221,6 +221,11 @@ def test_goto_exact_sends_the_node_postures_themselves(bioloid_run: Path, monkey
     p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--goto-adapt-weight", "3")
     assert p.returncode == 2 and "goto_adapt_weight must be 1.0 without goto_adapt" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+    # G4 on a brain that recorded no failure outcomes (this one) is one line naming the record
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--goto-full")
+    assert p.returncode == 2 and "goto_full must be False without record_outcomes" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert ev.goto_overrides(["widen", "full"]) == {"goto_widen": True, "goto_full": True}
     assert ev.goto_overrides(["widen", "adapt", "adapt-weight=10"]) == {"goto_widen": True, "goto_adapt": True,
                                                                        "goto_adapt_weight": 10.0}
     assert [ev.goto_item(n) for n in ("adapt-weight=x", "adapt-weight=-1", "adapt-weight=inf", 3)] == [None] * 4

@@ -588,16 +588,23 @@ def test_goto_retry_is_refused_with_the_full_model():
 def _g3_world(adapt: bool, weight: float = 1.0) -> tuple[Agent, int, int]:
     """From 12 to a neighbour t: directly at P = 3/5, known from few attempts, or through m at
     P = 1 then 0.5 (gamma * 0.5 = 0.45). Every other transition is known to fail."""
-    cfg = AgentConfig(dim_x=3, goto_adapt=adapt, goto_adapt_weight=weight)
+    a, t, m = _two_routes(AgentConfig(dim_x=3, goto_adapt=adapt, goto_adapt_weight=weight))
+    sp, pl = a.space, a.planner
+    for (s, g), (k, n) in {(12, t): (3, 2), (12, m): (20, 0), (m, t): (10, 10)}.items():
+        e = sp.edge(s, g)
+        pl.succ[e], pl.fail[e] = float(k), float(n)
+    return a, t, m
+
+
+def _two_routes(cfg: AgentConfig) -> tuple[Agent, int, int]:
+    """An agent in 12 whose every transition is known to fail (20 failures), with a neighbour t
+    of 12 and a neighbour m of both; t counts as visited. The caller sets the routes' counts."""
     a = agent_at(cfg, 12)
     sp, pl = a.space, a.planner
     t = int(pl.dst[sp.actions(12)[0]])
     m = next(int(pl.dst[e]) for e in sp.actions(12) if int(pl.dst[e]) not in (t, 12)
              and any(int(pl.dst[f]) == t for f in sp.actions(int(pl.dst[e]))))
     pl.init[:], pl.succ[:], pl.fail[:] = True, 0.0, 20.0
-    for (s, g), (k, n) in {(12, t): (3, 2), (12, m): (20, 0), (m, t): (10, 10)}.items():
-        e = sp.edge(s, g)
-        pl.succ[e], pl.fail[e] = float(k), float(n)
     a.visits[t] = 1
     a.pending = None
     return a, t, m
@@ -909,13 +916,8 @@ def _g4_world(goto_full: bool) -> tuple[Agent, int, int]:
     t is reached at P = 0.9; or through m first (P = 0.6). The success model prefers m first
     (0.6 * gamma * 0.9 = 0.486 against 0.45); counting where failures lead (direct: 0.45 +
     0.55 gamma V(m), about 0.94; through m about 0.87), G4 tries t directly."""
-    cfg = AgentConfig(dim_x=3, record_outcomes=True, goto_full=goto_full)
-    a = agent_at(cfg, 12)
+    a, t, m = _two_routes(AgentConfig(dim_x=3, record_outcomes=True, goto_full=goto_full))
     sp, pl = a.space, a.planner
-    t = int(pl.dst[sp.actions(12)[0]])
-    m = next(int(pl.dst[e]) for e in sp.actions(12) if int(pl.dst[e]) not in (t, 12)
-             and any(int(pl.dst[f]) == t for f in sp.actions(int(pl.dst[e]))))
-    pl.init[:], pl.succ[:], pl.fail[:] = True, 0.0, 20.0
     pl.fo_edge, pl.fo_dst, pl.fo_cnt, pl._fo_index = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
                                                       np.zeros(0), {})
     for e in range(sp.m):  # every other failure stays where it started
@@ -925,8 +927,6 @@ def _g4_world(goto_full: bool) -> tuple[Agent, int, int]:
         pl.succ[e], pl.fail[e] = float(k), float(n)
         pl.fo_cnt[pl.fo_edge == e] = 0.0
         pl._add_outcome(e, to, float(n))
-    a.visits[t] = 1
-    a.pending = None
     return a, t, m
 
 
