@@ -149,7 +149,8 @@ class AgentConfig:
             ("goto_full", not self.goto_full or (self.record_outcomes and self.transition_model == "success"),
              "False without record_outcomes on the success model (G4 plans on the outcomes the brain recorded)"),
             ("goto_full", not (self.goto_full and (self.goto_adapt or self.goto_retry)),
-             "False with goto_adapt or goto_retry (they plan on the success model's P_SA)"),
+             "False with goto_adapt or goto_retry (G3, which the extended preset has, and G2 plan on the "
+             "success model's P_SA)"),
             ("goto_adapt_weight", math.isfinite(self.goto_adapt_weight) and self.goto_adapt_weight > 0,
              "a finite number > 0"),
             ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,

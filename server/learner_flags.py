@@ -104,7 +104,7 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                         "T(s_i, s_g, s_f)) without learning from it")
     g.add_argument("--goto-full", action="store_true", default=None,
                    help="G4: a go-to values where failed attempts led, from that record (needs --record-outcomes; "
-                        "not with --goto-adapt or --goto-retry)")
+                        "not with G2 or G3, so with --learner thesis)")
     g.add_argument("--goto-adapt-weight", type=_positive, default=None, metavar="K",
                    help="G3w: one of the go-to's own outcomes counts as K learned ones in G3's plan "
                         "(default 1; needs --goto-adapt)")
