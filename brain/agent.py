@@ -146,7 +146,7 @@ class AgentConfig:
              "False with transition_model 'full' (G3, in the extended learner, adapts the success model's P_SA)"),
             ("record_outcomes", not (self.record_outcomes and self.transition_model == "full"),
              "False with transition_model 'full' (the full model records where failures lead already)"),
-            ("goto_full", not self.goto_full or (self.record_outcomes and self.transition_model == "success"),
+            ("goto_full", not self.goto_full or self.record_outcomes,  # record_outcomes: the success model
              "False without record_outcomes on the success model (G4 plans on the outcomes the brain recorded)"),
             ("goto_full", not (self.goto_full and (self.goto_adapt or self.goto_retry)),
              "False with goto_adapt or goto_retry (G3, which the extended preset has, and G2 plan on the "

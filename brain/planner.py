@@ -298,7 +298,7 @@ class Planner:
         return np.divide(acc, tot, out=np.zeros_like(acc), where=tot > 0)
 
     def solve(self, reward: np.ndarray, v0: np.ndarray, fail_value: str | None = None,
-              p: np.ndarray | None = None, full: bool | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+              p: np.ndarray | None = None, full: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
         """Value iteration on eq 2.2, warm-started from v0.
 
         Q(s_i, s_g) = P(s_i, s_g) (R(s_i, s_g) + gamma V(s_g)): a failure contributes nothing in
@@ -310,8 +310,8 @@ class Planner:
         """
         p = self.p_success() if p is None else p
         allowed = self.init
-        full = self.model == "full" or bool(full)
-        stay = not full and self.model == "success" and (fail_value or self.fail_value) == "stay"
+        full = full or self.model == "full"
+        stay = not full and (fail_value or self.fail_value) == "stay"  # not full: the success model
         gamma, dst, starts, tol = self.gamma, self.dst, self.starts, self.vi_tol
         # The sweep below is q = p (R + gamma V(s_g)), then blocked actions -> -inf and V = the
         # max per state, written in place with buffers made once: M is small (169 on 5x5), so
@@ -379,7 +379,7 @@ class Planner:
                              "(record_outcomes, or the full model)")
         reward = (self.dst == target).astype(float)
         v, q, _ = self.solve(reward, np.zeros(self.space.n), fail_value="stay" if retry else None, p=p,
-                             full=full or None)
+                             full=full)
         return v, q
 
     def reach_probability(self, target: int, q: np.ndarray, horizon: int,
