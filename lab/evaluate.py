@@ -21,7 +21,9 @@ top (stretched-legs) layer of the upright cell, sitting the best known (largest 
 other layers there, and a lying posture the best known layer of its cell. On a full-sphere grid
 (a 3-axis body, docs/algorithm.md L7) the target is the posture's up vector ``NAMED_UP``, so
 sitting (head up) and "head" (on the head, the same 2-axis reading) are different states; see
-``_sphere_target`` for targets on a ring edge.
+``_sphere_target`` for targets on a ring edge. ``--goto-edge`` (eval_goto "edge") applies that
+rule to a tilt within ``EDGE_MARGIN`` of a cell edge on the other grids: 5x5's sides (+-0.98, 0.2)
+lie on the edge of two cells, and the target becomes the best known of them.
 
 The thesis-style cell (section 5.3.3): "yes" when both directions work, "->" only a -> b,
 "<-" only b -> a, "-" neither; a direction works when its success rate is >= ``--threshold``.
@@ -64,23 +66,46 @@ TESTS_ORDER = (*PAIRS, *ROLLS, *UPRIGHT)  # stable per-test seeds (hash() of a s
 BOUNDARY_RAD = np.radians(5.0)  # a full-sphere target this close to a ring edge may lie in either ring
 
 
-def target_state(agent: Agent, name: str) -> int:
-    """The state a named posture's tilt falls in (see the module docstring for g3 grids)."""
+EDGE_MARGIN = 0.02  # g: the thesis gives its resting readings to two decimals (0.98, 0.2, -0.14)
+
+
+def edge_tilts(tilt: np.ndarray, margin: float = EDGE_MARGIN) -> list[np.ndarray]:
+    """The tilt itself, then nudged by +-``margin`` along each axis: a named reading that lies on
+    a cell edge (5x5's sides, (+-0.98, 0.2), are on the edge gy = 0.2 of two cells) touches both."""
+    out = [tilt]
+    for axis in range(len(tilt)):
+        for sign in (-1.0, 1.0):
+            t = tilt.copy()
+            t[axis] += sign * margin
+            out.append(t)
+    return out
+
+
+def target_state(agent: Agent, name: str, edges: bool = False) -> int:
+    """The state a named posture's tilt falls in (see the module docstring for g3 grids).
+
+    ``edges`` (``--goto-edge``, eval_goto "edge"): when the named tilt lies within
+    ``EDGE_MARGIN`` of a cell edge, the target is the best known (largest mass) of the cells it
+    touches, as on a g3 grid's layers and the full sphere's ring edges; ties keep the tilt's own
+    cell, so an unvisited brain aims where it did without the option."""
     space = agent.space
     if getattr(space, "full_sphere", False):
         return _sphere_target(agent, name)
     tilt = np.asarray(UPRIGHT_TILT if name == "standing" else NAMED_TILTS[name], dtype=float)
+    tilts = edge_tilts(tilt) if edges and name != "standing" else [tilt]
+    mass = agent.som.m
     if space.dim_g == 2:
         if name == "standing":
             raise ValueError("standing needs a g3 layer (a grid like 5x5x3)")
-        return int(space.state_of(space.global_from_sensors(tilt))[0])
+        cands = list(dict.fromkeys(int(space.state_of(space.global_from_sensors(t))[0]) for t in tilts))
+        return max(cands, key=lambda s: (mass[s], -cands.index(s)))
     layers = sorted({float(v) for v in space.g[:, 2]})
-    cands = [int(space.state_of(space.global_from_sensors(tilt, g3))[0]) for g3 in layers]
-    if name == "standing":
-        return cands[-1]  # g3 = +1: legs stretched out, only possible when standing
+    if name == "standing":  # g3 = +1: legs stretched out, only possible when standing
+        return int(space.state_of(space.global_from_sensors(tilt, layers[-1]))[0])
     if name == "sitting":
-        cands = cands[:-1]
-    mass = agent.som.m
+        layers = layers[:-1]
+    cands = list(dict.fromkeys(int(space.state_of(space.global_from_sensors(t, g3))[0])
+                               for g3 in layers for t in tilts))
     return max(cands, key=lambda s: (mass[s], -cands.index(s)))
 
 
@@ -133,6 +158,7 @@ class Session:
     # ``curiosom evaluate --trace``: when a list, every go-to appends one leg with a row per move
     # (what the brain chose and why, where the body went); tracing draws no random numbers.
     trace: list[dict[str, Any]] | None = None
+    edges: bool = False  # target_state's edges: a named tilt on a cell edge aims at the best known cell
 
     async def start(self) -> str:
         await self.robot.connect()
@@ -144,7 +170,7 @@ class Session:
 
     async def goto(self, name: str) -> dict[str, Any]:
         """Head for the named posture's state until the brain says done; judge by ground truth."""
-        target = target_state(self.agent, name)
+        target = target_state(self.agent, name, self.edges)
         start_posture = str(self.obs.extra["posture"])
         self.agent.discard_pending()  # the last planned move of the previous go-to is not made
         self.agent.start_goto(target, self.max_steps)
@@ -242,10 +268,14 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 # The names of go-to settings an evaluation may use instead of the brain's own: `curiosom
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
-              "adapt": ("goto_adapt", True), "full": ("goto_full", True)}
+              "adapt": ("goto_adapt", True), "full": ("goto_full", True),
+              "edge": ("target_edges", True)}
 GOTO_WEIGHT = "adapt-weight="  # "adapt-weight=K": G3w's goto_adapt_weight K (with "adapt")
-# AgentConfig fields that only go-to reads
+# Not a brain's field: which state a named posture's go-to aims at (target_state's ``edges``)
+TARGET_FIELDS = ("target_edges",)
+# AgentConfig fields that only go-to reads, and TARGET_FIELDS
 GOTO_OVERRIDES = (*(f for f, _ in GOTO_FLAGS.values()), "goto_adapt_weight")
+AGENT_GOTO_FIELDS = tuple(f for f in GOTO_OVERRIDES if f not in TARGET_FIELDS)
 
 
 def goto_item(name: Any) -> tuple[str, Any] | None:
@@ -281,12 +311,17 @@ class Run:
     overrides: dict[str, Any] = field(default_factory=dict)
     _robot: Any = None
 
+    @property
+    def target_edges(self) -> bool:
+        return bool(self.overrides.get("target_edges", False))
+
     def agent(self, seed: list[int]) -> Agent:
         agent = Agent.from_state(self.header["agent"], self.arrays)
         agent.rng = np.random.default_rng(seed)  # trials differ in the go-to's GetTarget samples
-        if self.overrides:
+        fields = {k: v for k, v in self.overrides.items() if k not in TARGET_FIELDS}
+        if fields:
             try:
-                agent.config = replace(agent.config, **self.overrides)
+                agent.config = replace(agent.config, **fields)
             except ValueError as exc:  # e.g. G3w's weight on a brain without G3
                 raise CliError(f"{self.path}: {exc}") from None
         if agent.goto_state is not None:
@@ -358,7 +393,7 @@ async def _trial(run: Run, test: str, trial: int, seed: int, max_steps: int,
         raise CliError(f"{run.path}: the brain has {agent.config.dim_x} servos, the body {robot.info.dim_x}")
     x0, m0 = agent.som.x.copy(), agent.som.m.copy()
     s = Session(robot, agent, float(run.config.get("t_move", 1.0)), float(run.config.get("t_rest", 1.0)), max_steps,
-                trace=trace)
+                trace=trace, edges=run.target_edges)
     base = {"test": test, "trial": trial, "sim_seed": sim_seed}
     records: list[dict[str, Any]] = []
     try:
@@ -449,10 +484,11 @@ def evaluate_run(path: Path, trials: int = 5, seed: int = 0, max_steps: int | No
         log.warning("%s: %d trial(s) skipped: %s", path, len(skipped), skipped[0]["skipped"])
     directions = summarize(records, directions_for(tests))
     return {"run": str(path), "iteration": int(run.header.get("iteration", 0)),
-            "grid": probe.config.grid, **{k: getattr(probe.config, k) for k in GOTO_OVERRIDES},
+            "grid": probe.config.grid, **{k: getattr(probe.config, k) for k in AGENT_GOTO_FIELDS},
+            "target_edges": run.target_edges,
             "robot": (run.header.get("robot") or {}).get("name"),
             "body": run.config.get("body"), "trials": trials, "seed": seed, "max_steps": steps,
-            "threshold": threshold, "targets": {n: target_state(probe, n) for n in target_names(probe)},
+            "threshold": threshold, "targets": {n: target_state(probe, n, run.target_edges) for n in target_names(probe)},
             "skipped": len(skipped), "directions": directions, "table": table_cells(directions, threshold),
             "records": records}
 
@@ -484,7 +520,8 @@ def trace_run(path: Path, test: str, trial: int = 0, seed: int = 0, max_steps: i
     except BadConfigError as exc:
         raise CliError(one_line(exc)) from exc
     return {"run": str(path), "iteration": int(run.header.get("iteration", 0)), "test": test, "trial": trial,
-            "seed": seed, "max_steps": steps, **{k: getattr(probe.config, k) for k in GOTO_OVERRIDES},
+            "seed": seed, "max_steps": steps, **{k: getattr(probe.config, k) for k in AGENT_GOTO_FIELDS},
+            "target_edges": run.target_edges,
             "records": records, "legs": legs}
 
 
@@ -694,6 +731,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goto-full", action="store_true",
                    help="G4: go-to values where failed attempts led, as the brain recorded them (goto_full=True; "
                         "a brain trained with --record-outcomes)")
+    p.add_argument("--goto-edge", action="store_true",
+                   help="a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
+                        "(largest mass) of the cells it touches, not the one the tie falls to")
     p.add_argument("--goto-adapt-weight", type=float, default=None, metavar="K",
                    help="G3w: one of the go-to's own outcomes counts as K learned ones (goto_adapt_weight; "
                         "with G3, the brain's or --goto-adapt)")

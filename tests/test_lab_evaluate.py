@@ -142,6 +142,47 @@ def test_named_targets():
     assert "standing" in ev.tests_for(b) and "standing" not in ev.tests_for(a)
 
 
+def test_a_named_tilt_on_a_cell_edge_aims_at_the_best_known_cell_with_edges():
+    """5x5's sides, (+-0.98, 0.2), lie on the edge gy = 0.2 of two cells: without ``edges`` the tie
+    falls to the first index, with it the cell of more mass wins; back, belly and sitting are
+    not near an edge, so a heavier neighbour never moves them; equal masses keep the tilt's cell."""
+    a = Agent(AgentConfig(grid="5x5", dim_x=4))
+    right, left = ev.target_state(a, "right"), ev.target_state(a, "left")
+    assert (right, left) == (14, 10)
+    assert {n: ev.target_state(a, n, edges=True) for n in ("right", "left")} == {"right": 14, "left": 10}
+    a.som.m[19], a.som.m[15] = 3.0, 0.5
+    a.som.m[10] = 1.0
+    assert ev.target_state(a, "right") == 14 and ev.target_state(a, "right", edges=True) == 19
+    assert ev.target_state(a, "left", edges=True) == 10  # 10 is the better known of 10 and 15
+    a.som.m[[1, 3, 7, 17, 21, 23]] = 50.0  # the cells beside back, sitting and belly
+    assert [ev.target_state(a, n, edges=True) for n in ("back", "sitting", "belly")] == [2, 12, 22]
+    assert ev.edge_tilts(np.array([0.98, 0.2]))[0].tolist() == [0.98, 0.2] and len(ev.edge_tilts(np.zeros(2))) == 5
+    b = Agent(AgentConfig(grid="5x5x3", dim_x=4))  # on a g3 grid, over the layers of both cells
+    b.som.m[b.space.index_of_k([5, 4, 1])] = 2.0
+    assert b.space.k[ev.target_state(b, "right")].tolist()[:2] == [5, 3]
+    assert b.space.k[ev.target_state(b, "right", edges=True)].tolist() == [5, 4, 1]
+    assert ev.target_state(b, "standing", edges=True) == ev.target_state(b, "standing")
+
+
+def test_goto_edge_is_an_evaluation_setting_not_a_brain_field(bioloid_run: Path):
+    """eval_goto "edge" / --goto-edge reaches target_state, and the brain's config is untouched;
+    the result says which targets it used."""
+    assert ev.goto_overrides(["edge", "widen"]) == {"target_edges": True, "goto_widen": True}
+    plain = ev.evaluate_run(bioloid_run, trials=1, seed=3, max_steps=1)
+    agent = ev.load_run(bioloid_run).agent([0])
+    want = {n: ev.target_state(agent, n, edges=True) for n in ("right", "left")}
+    assert want != {"right": 14, "left": 10}  # this brain knows the other cells better, so the option shows
+    d = ev.evaluate_run(bioloid_run, trials=1, seed=3, max_steps=1, goto={"target_edges": True})
+    assert d["target_edges"] is True and plain["target_edges"] is False and "target_edges" not in vars(agent.config)
+    assert {n: d["targets"][n] for n in want} == want
+    assert {n: plain["targets"][n] for n in want} == {"right": 14, "left": 10}
+    aimed = {r["to"]: r["target_state"] for r in d["records"] if r.get("to") in want}
+    assert aimed == want
+    p = _evaluate_cli(str(bioloid_run), "--trials", "1", "--max-steps", "1", "--goto-edge", "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["targets"] == d["targets"]
+
+
 def test_table_cells_follow_the_thesis_notation():
     def d(rate):
         return {"rate": rate, "trials": 4, "successes": 0}
