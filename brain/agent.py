@@ -14,7 +14,7 @@ from brain.metrics import M_PRIME, failure_histogram, failure_probability
 from brain.planner import CHOOSERS, FAIL_VALUES, MODELS, TS_INITS, Planner
 from brain.states import GridSpec, StateSpace, make_space
 
-EDGE_USES = ("both", "goto")
+EDGE_USES = ("both", "goto", "record")  # "record": kept for G5's replay, used by no other step
 EDGE_XS = ("mean", "sent")  # how an edge takes an arrival's posture: eq 2.17's mean, or L14
 TRAIN_XS = ("present", "goal")
 TRAIN_ONS = ("all", "arrivals")
@@ -59,6 +59,11 @@ class AgentConfig:
     # model's go-to does.
     record_outcomes: bool = False
     goto_full: bool = False
+    # G5 (beyond the thesis; docs/sim.md, "What one posture move can do": one posture sent that made
+    # a move makes it again far more often than GetTarget around x_B does): a go-to attempt s -> g
+    # whose edge holds a posture sent that once made that move (L1 + L14's record, edge_x "sent")
+    # sends that posture itself, until it fails in this go-to; then GetTarget as before.
+    goto_replay: bool = False
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -153,6 +158,9 @@ class AgentConfig:
              "success model's P_SA)"),
             ("goto_adapt_weight", math.isfinite(self.goto_adapt_weight) and self.goto_adapt_weight > 0,
              "a finite number > 0"),
+            ("goto_replay", not self.goto_replay or (self.edge_postures and self.edge_x == "sent"),
+             "False without edge_postures and edge_x 'sent' (G5 replays the posture sent that made a move, "
+             "which only L14's edges keep; --edge-use record keeps them without using them elsewhere)"),
             ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,
              "1.0 without goto_adapt (it weighs G3's own counts)"),
         ]
@@ -408,10 +416,19 @@ class Agent:
 
     def _target(self, s: int, goal: int, explore: bool = True, goto: bool = False) -> np.ndarray:
         """GetTarget around the node posture x_g, or around x_{s->g} once that edge earned it (L1;
-        with edge_use "goto", in go-to only). G1 widens a go-to retry's radius, L10 every radius."""
+        with edge_use "goto", in go-to only; "record", never). In a go-to with G5, x_{s->g} itself
+        when that edge made its move and has not failed in this go-to. G1 widens a go-to retry's
+        radius, L10 every radius."""
         widen = self.radius_widen(s, goal, goto)
+        if self.edges is not None and goto and self.config.goto_replay:
+            e = self.space.edge(s, goal)
+            failed = (self.goto_state or {}).get("_fails", {}).get(f"{s}>{goal}", 0)
+            if e is not None and self.edges.m[e] > 0 and not failed:
+                self.pending_kind = "replay"  # G5: the posture sent that last made s -> goal, itself
+                return np.clip(self.edges.x[e], -1.0, 1.0)
         if self.edges is not None:
-            e = self.space.edge(s, goal) if goto or self.config.edge_use == "both" else None
+            use = self.config.edge_use == "both" or (goto and self.config.edge_use == "goto")
+            e = self.space.edge(s, goal) if use else None
             if e is not None and self.edges.earned(e):
                 self.pending_kind = "edge"
                 return self.edges.target(e, self.rng, explore, widen)

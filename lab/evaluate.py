@@ -239,24 +239,26 @@ class Session:
 
 
 def sent_kind(agent: Agent) -> str:
-    """Whose posture the planned move sends: "node", "edge" (L1) or "settle" (L1's second step)."""
+    """Whose posture the planned move sends: "node", "edge" (L1), "settle" (L1's second step) or
+    "replay" (G5: the edge's recorded posture itself)."""
     return agent.pending_kind if agent.edges is not None else "node"
 
 
 def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
-    greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, or L1's
-    second step "settle"), the attempt's success probability P_SA the plan used (G3's go-to copy
+    greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, L1's
+    second step "settle", or G5's "replay" of the edge's posture itself), the attempt's success probability P_SA the plan used (G3's go-to copy
     when on; None for a settle, which is no attempt), the goal node's mass and the edge's, and
-    GetTarget's search radius (None when go-to sends the posture itself, as a settle always does)."""
+    GetTarget's search radius (None when go-to sends the posture itself, as a settle and a replay
+    always do)."""
     s, g = int(res.state), int(res.next_goal)
     e = agent.space.edge(s, g)
     kind = sent_kind(agent)
     p = agent.goto_p()
     p = agent.planner.p_success() if p is None else p
-    m = float(agent.edges.m[e]) if kind == "edge" and e is not None else float(agent.som.m[g])
+    m = float(agent.edges.m[e]) if kind in ("edge", "replay") and e is not None else float(agent.som.m[g])
     radius = (search_radius(m, agent.radius_widen(s, g, goto=True))
-              if agent.config.goto_explore and kind != "settle" else None)
+              if agent.config.goto_explore and kind not in ("settle", "replay") else None)
     return {"state": s, "goal": g, "sent": kind,
             "p_sa": None if e is None or kind == "settle" else float(p[e]),
             "m_goal": float(agent.som.m[g]),
@@ -269,7 +271,7 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
               "adapt": ("goto_adapt", True), "full": ("goto_full", True),
-              "edge": ("target_edges", True)}
+              "replay": ("goto_replay", True), "edge": ("target_edges", True)}
 GOTO_WEIGHT = "adapt-weight="  # "adapt-weight=K": G3w's goto_adapt_weight K (with "adapt")
 # Not a brain's field: which state a named posture's go-to aims at (target_state's ``edges``)
 TARGET_FIELDS = ("target_edges",)
@@ -731,6 +733,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goto-full", action="store_true",
                    help="G4: go-to values where failed attempts led, as the brain recorded them (goto_full=True; "
                         "a brain trained with --record-outcomes)")
+    p.add_argument("--goto-replay", action="store_true",
+                   help="G5: a go-to attempt whose edge holds the posture sent that last made that move sends it "
+                        "itself until it fails in that go-to (goto_replay=True; a brain with --edge-x sent)")
     p.add_argument("--goto-edge", action="store_true",
                    help="a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
                         "(largest mass) of the cells it touches, not the one the tie falls to")
@@ -740,7 +745,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trace", metavar="TEST[:TRIAL]",
                    help="play one trial of one test (right, left, belly, cw, ccw, sitting; trial 0 unless "
                         "given) as the evaluation plays it, and print every go-to move: state, goal, the "
-                        "posture sent (node, edge or settle), P_SA, masses, radius, where the body landed")
+                        "posture sent (node, edge, settle or replay), P_SA, masses, radius, where the body landed")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -58,7 +58,8 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--edge-threshold", type=_threshold, default=None, metavar="M",
                    help="L1: edge mass before its posture is used (default 1.0)")
     g.add_argument("--edge-use", choices=list(EDGE_USES), default=None,
-                   help="L1: where edge postures are used: 'both' (default) or 'goto' (learning stays the thesis's)")
+                   help="L1: where edge postures are used: 'both' (default), 'goto' (learning stays the "
+                        "thesis's) or 'record' (kept for --goto-replay only: learning and go-to stay as without them)")
     g.add_argument("--edge-x", choices=list(EDGE_XS), default=None,
                    help="L14: an edge holds the mass-weighted mean of its arrivals' postures ('mean', default) "
                         "or the last posture sent that made its move ('sent'); needs --edge-postures")
@@ -105,6 +106,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--goto-full", action="store_true", default=None,
                    help="G4: a go-to values where failed attempts led, from that record (needs --record-outcomes; "
                         "not with G2 or G3, so with --learner thesis)")
+    g.add_argument("--goto-replay", action="store_true", default=None,
+                   help="G5: a go-to attempt whose edge holds the posture sent that last made that move sends "
+                        "it itself, until it fails in that go-to (needs --edge-postures --edge-x sent)")
     g.add_argument("--goto-adapt-weight", type=_positive, default=None, metavar="K",
                    help="G3w: one of the go-to's own outcomes counts as K learned ones in G3's plan "
                         "(default 1; needs --goto-adapt)")

@@ -966,3 +966,76 @@ def test_recorded_outcomes_survive_a_checkpoint_and_a_thesis_brain_converts():
     # a thesis checkpoint continues recording from now on
     want = AgentConfig(grid="5x5", record_outcomes=True)
     assert reconcile(AgentConfig(grid="5x5"), want).record_outcomes is True
+
+
+# -- G5: a go-to replays the posture sent that last made its move ----------------------------
+def test_recorded_edges_leave_learning_and_go_to_the_thesiss_and_keep_what_was_sent():
+    """edge_use "record" with L14: learning and go-to are the thesis's bit for bit (targets,
+    goals, rng draws, go-tos included), while the edges keep the last posture sent that made each
+    move."""
+    thesis = run(Agent(AgentConfig(grid="5x5", chooser="ac")), steps=300, goto_at=200)
+    agent = Agent(AgentConfig(grid="5x5", chooser="ac", edge_postures=True, edge_use="record", edge_x="sent"))
+    now = run(agent, steps=300, goto_at=200)
+    for k in thesis:
+        if not k.startswith("edge."):
+            assert np.array_equal(now[k], thesis[k]), k
+    assert int(np.count_nonzero(agent.edges.m > 0)) > 10 and agent.settles == 0
+
+
+def _replay_world(replay: bool) -> tuple[Agent, int, np.ndarray]:
+    cfg = AgentConfig(dim_x=3, edge_postures=True, edge_use="record", edge_x="sent", goto_replay=replay,
+                      goto_widen=True)
+    a = agent_at(cfg, 12)
+    a.som.x[:], a.som.m[:] = 0.0, 3.0  # GetTarget: radius 0.25 around 0, then 0.5 after a failure
+    e = a.space.edge(12, 13)
+    a.edges.x[e], a.edges.m[e] = np.array([0.9, -0.7, 0.3]), 0.05  # made 12 -> 13 once, then decayed
+    a.rng = _UnitRng()  # type: ignore[assignment]
+    a.start_goto(13, max_steps=10)
+    a.pending = None
+    return a, e, a.edges.x[e].copy()
+
+
+@pytest.mark.parametrize("replay", [True, False])
+def test_goto_replay_sends_the_recorded_posture_until_it_fails_in_this_go_to(replay):
+    a, e, recorded = _replay_world(replay)
+    first = a.step(np.zeros(3), a.space.g[12])
+    assert first.mode == "goto" and first.next_goal == 13
+    if replay:
+        assert np.array_equal(first.x_target, recorded) and a.pending_kind == "replay"
+        from lab.evaluate import trace_row
+
+        row = trace_row(a, first)  # --trace names the move and gives no search radius
+        assert row["sent"] == "replay" and row["radius"] is None and row["m_edge"] == pytest.approx(0.05)
+    else:
+        assert first.x_target == pytest.approx(np.full(3, 0.25)) and a.pending_kind == "node"
+    second = a.step(np.zeros(3), a.space.g[12])  # the body stayed in 12: the attempt failed
+    assert second.next_goal == 13 and a.pending_kind == "node"
+    assert second.x_target == pytest.approx(np.full(3, 0.5))  # G1's doubled radius around x_13
+    a.stop_goto()
+    a.start_goto(13, max_steps=10)  # a new go-to replays again: its own failures are its own
+    a.pending = None
+    third = a.step(np.zeros(3), a.space.g[12])
+    assert np.array_equal(third.x_target, recorded) == replay
+    assert np.array_equal(a.edges.x[e], recorded)  # go-to records nothing
+
+
+def test_goto_replay_skips_an_edge_that_never_made_its_move_and_learning_never_replays():
+    a, e, _ = _replay_world(True)
+    a.edges.m[e] = 0.0  # never made it: the node's GetTarget
+    assert a.step(np.zeros(3), a.space.g[12]).x_target == pytest.approx(np.full(3, 0.25))
+    a.stop_goto()
+    a.edges.m[e] = 0.05
+    a.pending = None
+    res = a.step(np.zeros(3), a.space.g[12])  # learning: the thesis's GetTarget, whatever the record
+    assert res.mode == "learn" and a.pending_kind == "node"
+
+
+def test_goto_replay_needs_sent_edges_and_a_checkpoint_switches_it():
+    for kw in ({}, {"edge_postures": True}):
+        with pytest.raises(ValueError, match="goto_replay must be False without edge_postures and edge_x 'sent'"):
+            AgentConfig(goto_replay=True, **kw)
+    with pytest.raises(ValueError, match="edge_use must be one of"):
+        AgentConfig(edge_postures=True, edge_use="keep")
+    base = AgentConfig(edge_postures=True, edge_use="record", edge_x="sent")
+    assert reconcile(base, AgentConfig(edge_postures=True, edge_use="record", edge_x="sent",
+                                       goto_replay=True)).goto_replay is True
