@@ -64,6 +64,13 @@ class AgentConfig:
     # whose edge holds a posture sent that once made that move (L1 + L14's record, edge_x "sent")
     # sends that posture itself, until it fails in this go-to; then GetTarget as before.
     goto_replay: bool = False
+    # G6 (beyond the thesis): learning also records, per pair of different states (s_i, s_f) that
+    # one move joined, how often and the last posture sent that did it, whether or not s_f was the
+    # attempt's goal or within r_a of s_i (record_landings: nothing reads it while learning); a go-to
+    # follows the fewest recorded hops to its target, sending each hop's posture, and drops a hop
+    # that fails in that go-to; with no recorded route, the go-to without G6 (goto_landings).
+    record_landings: bool = False
+    goto_landings: bool = False
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -161,6 +168,8 @@ class AgentConfig:
             ("goto_replay", not self.goto_replay or (self.edge_postures and self.edge_x == "sent"),
              "False without edge_postures and edge_x 'sent' (G5 replays the posture sent that made a move, "
              "which only L14's edges keep; --edge-use record keeps them without using them elsewhere)"),
+            ("goto_landings", not self.goto_landings or self.record_landings,
+             "False without record_landings (G6 follows the landings that learning recorded)"),
             ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,
              "1.0 without goto_adapt (it weighs G3's own counts)"),
         ]
@@ -188,8 +197,9 @@ class AgentConfig:
 
     @property
     def keeps_sent(self) -> bool:
-        """Whether the agent keeps the posture each attempt sent: L8 learns it, L14's edges hold it."""
-        return self.train_x == "goal" or self.edge_x == "sent"
+        """Whether the agent keeps the posture each attempt sent: L8 learns it, L14's edges and
+        G6's landings hold it."""
+        return self.train_x == "goal" or self.edge_x == "sent" or self.record_landings
 
     @property
     def learner(self) -> str:
@@ -222,6 +232,75 @@ def _in_last(t: int, every: int, last: int) -> bool:
 
 def _count(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+class Landings:
+    """G6's record: per ordered pair of different states (s_i, s_f) that one learning move joined,
+    how many moves did and the last posture sent that did it. Sparse (a dict), since a run joins
+    few of the N^2 pairs; saved as three arrays, ``land.pairs`` (K, 2), ``land.count`` (K,) and
+    ``land.x`` (K, dim_x), in the pairs' sorted order."""
+
+    def __init__(self, dim_x: int) -> None:
+        self.dim_x = dim_x
+        self.count: dict[tuple[int, int], int] = {}
+        self.x: dict[tuple[int, int], np.ndarray] = {}
+        self._out: dict[int, list[int]] | None = None  # successors by state, rebuilt after a change
+
+    def record(self, s_i: int, s_f: int, x: np.ndarray) -> None:
+        if s_i == s_f:
+            return
+        key = (int(s_i), int(s_f))
+        if key not in self.count:
+            self._out = None
+        self.count[key] = self.count.get(key, 0) + 1
+        self.x[key] = np.array(x, dtype=float)
+
+    def route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
+        """The fewest recorded hops from s to target, without the blocked pairs: the states after s,
+        or None. Breadth first; of equally short routes, the one whose hops were recorded most
+        often first (then the lower state index), so the answer is deterministic."""
+        if self._out is None:
+            out: dict[int, list[int]] = {}
+            for (a, b) in self.count:
+                out.setdefault(a, []).append(b)
+            for a, succ in out.items():
+                succ.sort(key=lambda b, a=a: (-self.count[(a, b)], b))
+            self._out = out
+        parent = {int(s): -1}
+        frontier = [int(s)]
+        while frontier:
+            nxt = []
+            for a in frontier:
+                for b in self._out.get(a, ()):
+                    if b in parent or (a, b) in blocked:
+                        continue
+                    parent[b] = a
+                    if b == target:
+                        path = [b]
+                        while parent[path[-1]] != int(s):
+                            path.append(parent[path[-1]])
+                        return path[::-1]
+                    nxt.append(b)
+            frontier = nxt
+        return None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        keys = sorted(self.count)
+        return {"land.pairs": np.array(keys, dtype=np.int64).reshape(-1, 2),
+                "land.count": np.array([self.count[k] for k in keys], dtype=np.int64),
+                "land.x": np.array([self.x[k] for k in keys], dtype=float).reshape(-1, self.dim_x)}
+
+    def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """A checkpoint without the record (another learner's) starts it empty."""
+        if "land.pairs" not in arrays:
+            return
+        pairs, count, x = (np.asarray(arrays[k]) for k in ("land.pairs", "land.count", "land.x"))
+        if pairs.ndim != 2 or pairs.shape[1] != 2 or count.shape != (len(pairs),) or x.shape != (len(pairs), self.dim_x):
+            raise ValueError(f"checkpoint landing record has shapes {pairs.shape}, {count.shape}, {x.shape}; "
+                             f"expected (K, 2), (K,), (K, {self.dim_x})")
+        self.count = {(int(a), int(b)): int(c) for (a, b), c in zip(pairs, count)}
+        self.x = {(int(a), int(b)): np.array(v, dtype=float) for (a, b), v in zip(pairs, x)}
+        self._out = None
 
 
 class EdgePostures:
@@ -315,6 +394,7 @@ class Agent:
                                record_outcomes=cfg.record_outcomes)
         self.edges = (EdgePostures(self.space, cfg.dim_x, cfg.lam, cfg.edge_threshold, cfg.edge_x)
                       if cfg.edge_postures else None)
+        self.landings = Landings(cfg.dim_x) if cfg.record_landings else None  # G6
         # What the pending move is (L1 only): "node" (GetTarget around x_g), "edge" (around
         # x_{i->g}) or "settle" (the second step, to x_i itself).
         self.pending_kind = "node"
@@ -381,6 +461,8 @@ class Agent:
                     self.edges.record(prev, goal, s_c, x_edge, m_prime)
                     if self.config.edge_hindsight and s_c not in (goal, prev):
                         self.edges.record(prev, s_c, s_c, x_edge, m_prime)  # L15: a success of prev -> s_c
+                if self.landings is not None and sent is not None:
+                    self.landings.record(prev, s_c, sent)  # G6: wherever the move went
                 change = self._rho(goal) - rho_before if self.config.chooser == "mass" else None
                 r = self.planner.observe(prev, goal, s_c, change)  # 4. train the RL on s_p -> s_g ended in s_c
                 rewards = {k: r[k] for k in ("reward_s", "reward_sa", "reward")}
@@ -401,11 +483,18 @@ class Agent:
             next_goal, x_t, self.pending_kind = s_c, np.clip(self.som.x[s_c], -1.0, 1.0), "settle"
             self.settles += 1
         elif mode == "goto":
-            next_goal = self.planner.choose(s_c, self.rng, q=self._goto_q)  # greedy on P_SA
-            x_t = self._target(s_c, next_goal, explore=self.config.goto_explore, goto=True)
+            hop = self._landing_hop(s_c) if self.config.goto_landings else None
+            if hop is not None:  # G6: the next recorded hop toward the target, its posture itself
+                next_goal, x_t = hop
+                self.pending_kind = "landing"
+            else:
+                self.pending_kind = "node"  # _target names an edge's posture (L1, G5) itself
+                next_goal = self.planner.choose(s_c, self.rng, q=self._goto_q)  # greedy on P_SA
+                x_t = self._target(s_c, next_goal, explore=self.config.goto_explore, goto=True)
         else:
             q = self._rehearsal_q(s_c) if self.config.rehearse_every else None  # L11; None: the chooser's Q
             next_goal = self.planner.choose(s_c, self.rng, q=q)  # 6. ask the RL for the next goal
+            self.pending_kind = "node"  # _target names an edge's posture (L1) itself
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
         if self.config.keeps_sent:
@@ -434,6 +523,16 @@ class Agent:
                 return self.edges.target(e, self.rng, explore, widen)
             self.pending_kind = "node"
         return self.som.target(goal, self.rng, explore=explore, widen=widen)
+
+    def _landing_hop(self, s: int) -> tuple[int, np.ndarray] | None:
+        """G6: the first hop of the fewest recorded hops from s to the go-to's target, leaving out
+        the hops that failed in this go-to, and the posture recorded for it; None if no route."""
+        assert self.landings is not None and self.goto_state is not None
+        blocked = {tuple(int(v) for v in k.split(">")) for k, n in self.goto_state.get("_fails", {}).items() if n}
+        route = self.landings.route(s, int(self.goto_state["target"]), blocked)  # type: ignore[arg-type]
+        if not route:
+            return None
+        return route[0], np.clip(self.landings.x[(int(s), route[0])], -1.0, 1.0)
 
     def radius_widen(self, s: int, goal: int, goto: bool = False) -> float:
         """The factor on eq 2.14's search radius for an attempt at s -> goal: L10's radius_scale
@@ -628,6 +727,8 @@ class Agent:
         if self.edges is not None:
             arrays.update(self.edges.arrays())
             header["edges"] = {"pending_kind": self.pending_kind, "settles": self.settles}
+        if self.landings is not None:
+            arrays.update(self.landings.arrays())
         if self._goto_q is not None:
             arrays["goto.q"] = self._goto_q.copy()
         if self.pending_x is not None:
@@ -672,6 +773,8 @@ class Agent:
             extra = header.get("edges") or {}
             agent.pending_kind = str(extra.get("pending_kind", "node"))
             agent.settles = int(extra.get("settles", 0))
+        if agent.landings is not None:
+            agent.landings.load_arrays(arrays)
         agent.iteration = int(header["iteration"])
         agent.pending = tuple(header["pending"]) if header["pending"] is not None else None  # type: ignore[assignment]
         # L8: a checkpoint of another learner (or one between attempts) has no sent posture;

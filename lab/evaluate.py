@@ -239,9 +239,9 @@ class Session:
 
 
 def sent_kind(agent: Agent) -> str:
-    """Whose posture the planned move sends: "node", "edge" (L1), "settle" (L1's second step) or
-    "replay" (G5: the edge's recorded posture itself)."""
-    return agent.pending_kind if agent.edges is not None else "node"
+    """Whose posture the planned move sends: "node", "edge" (L1), "settle" (L1's second step),
+    "replay" (G5: the edge's recorded posture itself) or "landing" (G6: a recorded hop's)."""
+    return agent.pending_kind
 
 
 def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
@@ -258,7 +258,7 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     p = agent.planner.p_success() if p is None else p
     m = float(agent.edges.m[e]) if kind in ("edge", "replay") and e is not None else float(agent.som.m[g])
     radius = (search_radius(m, agent.radius_widen(s, g, goto=True))
-              if agent.config.goto_explore and kind not in ("settle", "replay") else None)
+              if agent.config.goto_explore and kind not in ("settle", "replay", "landing") else None)
     return {"state": s, "goal": g, "sent": kind,
             "p_sa": None if e is None or kind == "settle" else float(p[e]),
             "m_goal": float(agent.som.m[g]),
@@ -271,7 +271,8 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 # evaluate --goto-NAME`, and an experiment setting's eval_goto = ["NAME"].
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
               "adapt": ("goto_adapt", True), "full": ("goto_full", True),
-              "replay": ("goto_replay", True), "edge": ("target_edges", True)}
+              "replay": ("goto_replay", True), "landings": ("goto_landings", True),
+              "edge": ("target_edges", True)}
 GOTO_WEIGHT = "adapt-weight="  # "adapt-weight=K": G3w's goto_adapt_weight K (with "adapt")
 # Not a brain's field: which state a named posture's go-to aims at (target_state's ``edges``)
 TARGET_FIELDS = ("target_edges",)
@@ -736,6 +737,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--goto-replay", action="store_true",
                    help="G5: a go-to attempt whose edge holds the posture sent that last made that move sends it "
                         "itself until it fails in that go-to (goto_replay=True; a brain with --edge-x sent)")
+    p.add_argument("--goto-landings", action="store_true",
+                   help="G6: a go-to follows the fewest hops that training recorded to its target, sending "
+                        "each hop's posture (goto_landings=True; a brain trained with --record-landings)")
     p.add_argument("--goto-edge", action="store_true",
                    help="a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
                         "(largest mass) of the cells it touches, not the one the tie falls to")

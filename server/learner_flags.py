@@ -106,6 +106,12 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--goto-full", action="store_true", default=None,
                    help="G4: a go-to values where failed attempts led, from that record (needs --record-outcomes; "
                         "not with G2 or G3, so with --learner thesis)")
+    g.add_argument("--record-landings", action="store_true", default=None,
+                   help="G6's record: learning also keeps, per pair of states one move joined, how often and "
+                        "the last posture sent that did it (nothing reads it while learning)")
+    g.add_argument("--goto-landings", action="store_true", default=None,
+                   help="G6: a go-to follows the fewest recorded hops to its target, sending each hop's "
+                        "posture, and drops a hop that fails (needs --record-landings)")
     g.add_argument("--goto-replay", action="store_true", default=None,
                    help="G5: a go-to attempt whose edge holds the posture sent that last made that move sends "
                         "it itself, until it fails in that go-to (needs --edge-postures --edge-x sent)")

@@ -1039,3 +1039,84 @@ def test_goto_replay_needs_sent_edges_and_a_checkpoint_switches_it():
     base = AgentConfig(edge_postures=True, edge_use="record", edge_x="sent")
     assert reconcile(base, AgentConfig(edge_postures=True, edge_use="record", edge_x="sent",
                                        goto_replay=True)).goto_replay is True
+
+
+# -- G6: a go-to over the landings learning recorded ------------------------------------------
+def test_recorded_landings_leave_learning_the_thesiss_and_keep_every_move_and_its_posture():
+    """record_landings: every state, goal, posture and learned array is the thesis's bit for bit;
+    the record holds each pair of different states one learning move joined, how often, and the
+    last posture sent that did it; it survives a checkpoint."""
+    thesis = run(Agent(AgentConfig(grid="5x5", chooser="ac")), steps=300, goto_at=200)
+    agent = Agent(AgentConfig(grid="5x5", chooser="ac", record_landings=True))
+    seen: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
+    real = agent.step
+
+    def spy(x, g):  # what each learning move sent and where it went
+        sent = agent.pending_x if agent.pending is not None and agent.pending[2] == "learn" else None
+        start = agent.pending[0] if agent.pending is not None else None
+        res = real(x, g)
+        if sent is not None and res.state != start:
+            n, _ = seen.get((start, res.state), (0, None))
+            seen[(start, res.state)] = (n + 1, sent.copy())
+        return res
+
+    agent.step = spy  # type: ignore[method-assign]
+    now = run(agent, steps=300, goto_at=200)
+    for k in thesis:
+        assert np.array_equal(now[k], thesis[k]), k
+    assert agent.landings.count == {k: n for k, (n, _) in seen.items()} and len(seen) > 10
+    assert all(np.array_equal(agent.landings.x[k], x) for k, (_, x) in seen.items())
+    assert any(agent.space.edge(a, b) is None for a, b in seen)  # moves beyond r_a are kept too
+    header, arrays = agent.to_state()
+    back = Agent.from_state(header, arrays)
+    assert back.landings.count == agent.landings.count
+    assert all(np.array_equal(back.landings.x[k], agent.landings.x[k]) for k in seen)
+
+
+def _landing_world(on: bool) -> Agent:
+    cfg = AgentConfig(dim_x=3, record_landings=True, goto_landings=on)
+    a = agent_at(cfg, 0)
+    a.som.x[:], a.som.m[:] = 0.0, 3.0
+    a.rng = _UnitRng()  # type: ignore[assignment]
+    a.landings.record(0, 12, np.array([0.5, 0.5, 0.5]))  # 0 -> 12 and 12 -> 24: two hops, beyond r_a
+    a.landings.record(12, 24, np.array([-0.5, 0.2, 0.1]))
+    a.landings.record(0, 6, np.array([0.9, 0.9, 0.9]))  # 0 -> 6 -> 12 -> 24 is a hop longer
+    a.landings.record(6, 12, np.array([0.9, 0.9, 0.9]))
+    a.start_goto(24, max_steps=10)
+    a.pending = None
+    return a
+
+
+def test_goto_landings_follows_the_fewest_recorded_hops_and_drops_one_that_fails():
+    a = _landing_world(True)
+    first = a.step(np.zeros(3), a.space.g[0])
+    assert (first.next_goal, a.pending_kind) == (12, "landing") and np.allclose(first.x_target, 0.5)
+    second = a.step(np.zeros(3), a.space.g[12])  # made it: the next hop
+    assert second.next_goal == 24 and np.allclose(second.x_target, [-0.5, 0.2, 0.1])
+    third = a.step(np.zeros(3), a.space.g[12])  # 12 -> 24 failed: no other route from 12, so the
+    assert a.pending_kind == "node" and a.space.edge(12, third.next_goal) is not None  # P_SA go-to
+    assert a.goto_state["_fails"] == {"12>24": 1}
+    last = a.step(np.zeros(3), a.space.g[24])
+    assert last.goto["reached"] and a.goto_state is None
+
+
+def test_goto_landings_off_or_without_a_route_is_the_go_to_without_it():
+    on, off = _landing_world(True), _landing_world(False)
+    on.landings.count.pop((0, 12)), on.landings.x.pop((0, 12))
+    on.landings.count.pop((0, 6)), on.landings.x.pop((0, 6))
+    on.landings._out = None  # no recorded route from 0 now
+    a, b = on.step(np.zeros(3), on.space.g[0]), off.step(np.zeros(3), off.space.g[0])
+    assert a.next_goal == b.next_goal and np.array_equal(a.x_target, b.x_target) and on.pending_kind == "node"
+
+
+def test_goto_landings_needs_the_record_and_a_thesis_checkpoint_converts_to_it():
+    with pytest.raises(ValueError, match="goto_landings must be False without record_landings"):
+        AgentConfig(goto_landings=True)
+    thesis = Agent(AgentConfig(grid="5x5"))
+    run(thesis, steps=50, goto_at=-1)
+    header, arrays = thesis.to_state()
+    conv = Agent.from_state(header, arrays, expect=AgentConfig(grid="5x5", record_landings=True, goto_landings=True))
+    assert conv.config.goto_landings and conv.landings.count == {}
+    with pytest.raises(ValueError, match="landing record has shapes"):
+        Agent(AgentConfig(dim_x=3, record_landings=True)).landings.load_arrays(
+            {"land.pairs": np.zeros((2, 2)), "land.count": np.zeros(2), "land.x": np.zeros((2, 4))})
