@@ -24,6 +24,9 @@ THESIS: dict[str, Any] = {
     "goto_replay": False, "record_landings": False, "goto_landings": False,
 }
 EXTENSION_CHOOSERS = ("mass", "conn")
+# Records that nothing in learning reads (G6's landings): a checkpoint converts to one, starting
+# it empty, or from one, dropping it, as for the go-to options.
+RECORD_OPTIONS = ("record_landings",)
 GOTO_OPTIONS = ("goto_widen", "goto_retry", "goto_adapt", "goto_adapt_weight", "goto_full",
                 "goto_replay", "goto_landings")  # G1-G6: a go-to only
 # The thesis's learning with G1 + G3 in go-to: a failed attempt widens its retry's radius, and
@@ -34,7 +37,15 @@ GOTO_OPTIONS = ("goto_widen", "goto_retry", "goto_adapt", "goto_adapt_weight", "
 # 0.523 against 0.493, p < 0.001, 22 seeds up, 6 down). Learning, the hyperSOM and the planner
 # are the thesis's bit for bit; only a go-to differs. Until 2026-12-17 `extended` was L5 (the
 # mass-change chooser), which did not confirm (learner-confirm: 0.463 against 0.515, p = 0.38).
-EXTENDED: dict[str, Any] = {**THESIS, "goto_widen": True, "goto_adapt": True}
+#
+# Since 2026-12-18 also G6: learning records, per pair of states one move joined, the last posture
+# sent that did it (record_landings, read by nothing in learning), and a go-to follows the fewest
+# recorded hops to its target (goto_landings). Chosen on seeds 0-9 and confirmed on 100-109 by
+# rules written before their cells ran (docs/experiments/learner-goto-landings: paired on the
+# same brains against G1 + G3, 0.73 against 0.46, p = 0.004, and 0.72 against 0.54, p = 0.010).
+# Learning is still the thesis's bit for bit.
+EXTENDED: dict[str, Any] = {**THESIS, "goto_widen": True, "goto_adapt": True,
+                            "record_landings": True, "goto_landings": True}
 EXTENDED_CHOOSER: str | None = None  # the chooser is the run's own (AC by default), as for thesis
 # A preset is AgentConfig fields. Neither names a chooser now: Experiment 2's AC, AC_w=0 and RA
 # are all the thesis's learner, or all the extended one. A preset may name one (the L5
@@ -90,13 +101,15 @@ def reconcile(ckpt: AgentConfig, want: AgentConfig) -> AgentConfig:
                                                     and want.chooser not in EXTENSION_CHOOSERS)
     if a == b and same_chooser:
         return ckpt
-    if same_chooser and all(a[k] == b[k] for k in a if k not in GOTO_OPTIONS):
-        # Only the go-to differs, and a go-to keeps nothing in the brain between go-tos: every
-        # learner converts to every other (thesis <-> extended, say).
-        return dataclasses.replace(ckpt, **{k: b[k] for k in GOTO_OPTIONS})
+    free = (*GOTO_OPTIONS, *RECORD_OPTIONS)
+    if same_chooser and all(a[k] == b[k] for k in a if k not in free):
+        # Only the go-to differs (a go-to keeps nothing in the brain between go-tos), or a record
+        # that learning never reads: every learner converts to every other (thesis <-> extended,
+        # say, or the extended learner of before G6 to today's, with an empty record).
+        return dataclasses.replace(ckpt, **{k: b[k] for k in free})
     if ckpt.learner == "thesis" and ckpt.transition_model == want.transition_model:
         return dataclasses.replace(ckpt, **b, chooser=want.chooser if not same_chooser else ckpt.chooser)
     diff = sorted(k for k in a if a[k] != b[k]) + ([] if same_chooser else ["chooser"])
     raise LearnerMismatchError(f"checkpoint was made by the {ckpt.learner} learner, this run uses the {want.learner} "
                                f"learner (differs in {', '.join(diff)}); only thesis -> another learner converts, "
-                               f"or a change of the go-to options alone ({', '.join(GOTO_OPTIONS)})")
+                               f"or a change of the go-to options and records alone ({', '.join((*GOTO_OPTIONS, *RECORD_OPTIONS))})")

@@ -165,6 +165,11 @@ def adapt_to_body(header: dict[str, Any], arrays: dict[str, np.ndarray],
     dropped = [n for n in old if n not in new_names]
     arrays = dict(arrays)
     arrays["som.x"] = np.asarray(arrays["som.x"])[:, cols]
+    for key in ("edge.x", "land.x"):  # L1's edge postures and G6's recorded postures hold servos too
+        if key in arrays:
+            arrays[key] = np.asarray(arrays[key]).reshape(len(arrays[key]), -1)[:, cols]
+    if "pending_x" in arrays:
+        arrays["pending_x"] = np.asarray(arrays["pending_x"])[cols]
     agent_header = json.loads(json.dumps(agent_header))  # a copy; the caller's header stays as read
     agent_header["config"]["dim_x"] = len(new_names)
     msg = (f"pre-trained brain has {len(old)} servos, this body {len(new_names)}: dropped the hyperSOM "

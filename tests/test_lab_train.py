@@ -187,6 +187,10 @@ def test_pretrained_bioloid_continues_with_one_arm(tmp_path: Path):
     (_, two), (header, one) = _load_agent(a), _load_agent(b)
     assert one.config.dim_x == 15 and header["robot"]["dim_x"] == 15 and one.iteration == 60
     assert two.config.dim_x == 18 and one.visits.sum() > two.visits.sum()  # it went on learning
+    # G6's recorded postures (the default learner keeps them) lose the same columns
+    cols = [i for i in range(18) if i not in (1, 3, 5)]  # l_shoulder_pitch, l_shoulder_roll, l_elbow
+    kept = [k for k, n in two.landings.count.items() if one.landings.count.get(k) == n]
+    assert kept and all(np.array_equal(one.landings.x[k], two.landings.x[k][cols]) for k in kept)
 
 
 def test_fast_failure_histogram_matches_the_brains():

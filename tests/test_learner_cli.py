@@ -144,13 +144,15 @@ def test_api_config_says_which_learner_runs(tmp_path: Path):
     with daemon(tmp_path / "a", paused=True, agent=dict(PRESETS["extended"])) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "extended" and cfg["agent"]["learner"] == "extended"
-        assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True}
+        assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True, "record_landings": True,
+                                         "goto_landings": True}
         assert cfg["learner_beyond"] == {}  # nothing on top of the preset
     with daemon(tmp_path / "e", paused=True, agent={**PRESETS["extended"], "lam": 0.9, "chooser": "ra"}) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "extended"  # a parameter and a thesis chooser keep the preset's name
         assert cfg["learner_beyond"] == {"lam": 0.9, "chooser": "ra"}
-        assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True, "lam": 0.9, "chooser": "ra"}
+        assert cfg["learner_differs"] == {"goto_widen": True, "goto_adapt": True, "record_landings": True,
+                                         "goto_landings": True, "lam": 0.9, "chooser": "ra"}
     with daemon(tmp_path / "b", paused=True) as (client, _):
         cfg = client.get("/api/config").json()
         assert cfg["learner"] == "thesis" and cfg["learner_differs"] == {} == cfg["learner_beyond"]
@@ -184,11 +186,14 @@ def test_daemon_learns_with_every_option_and_resumes_its_checkpoint(tmp_path: Pa
 
 
 def test_train_defaults_to_the_extended_preset_which_keeps_the_runs_chooser(tmp_path: Path, capsys):
-    # extended: the thesis's learning with G1 + G3 in go-to (learner-confirm-30), no chooser of its own
-    assert PRESETS["extended"] == {**PRESETS["thesis"], "goto_widen": True, "goto_adapt": True}
+    # extended: the thesis's learning with G1 + G3 in go-to (learner-confirm-30) and G6's record and
+    # go-to (learner-goto-landings), no chooser of its own
+    assert PRESETS["extended"] == {**PRESETS["thesis"], "goto_widen": True, "goto_adapt": True,
+                                   "record_landings": True, "goto_landings": True}
     assert _train(capsys, tmp_path / "d").returncode == 0  # no --learner: the default
     cfg = _agent_cfg(tmp_path / "d")
     assert cfg["learner"] == "extended" and cfg["chooser"] == "ac" and cfg["goto_widen"] and cfg["goto_adapt"]
+    assert cfg["record_landings"] and cfg["goto_landings"]
     assert json.loads((tmp_path / "d/config.json").read_text())["agent"]["learner"] == "extended"
     # the thesis's own choosers stay the preset's learner (Experiment 2's RA, with either)
     for learner in ("extended", "thesis"):

@@ -1120,3 +1120,24 @@ def test_goto_landings_needs_the_record_and_a_thesis_checkpoint_converts_to_it()
     with pytest.raises(ValueError, match="landing record has shapes"):
         Agent(AgentConfig(dim_x=3, record_landings=True)).landings.load_arrays(
             {"land.pairs": np.zeros((2, 2)), "land.count": np.zeros(2), "land.x": np.zeros((2, 4))})
+
+
+def test_a_checkpoint_converts_to_and_from_the_landing_record_and_the_old_extended_continues():
+    """record_landings is read by nothing in learning, so a checkpoint of the extended learner of
+    before G6 (G1 + G3 alone) continues as today's with an empty record, and today's continues as
+    the thesis's, dropping it; a change of a learning option is still refused."""
+    from brain.learner import LearnerMismatchError
+
+    old = Agent(AgentConfig(grid="5x5", goto_widen=True, goto_adapt=True))
+    run(old, steps=60, goto_at=-1)
+    header, arrays = old.to_state()
+    now = Agent.from_state(header, arrays, expect=AgentConfig(grid="5x5", **PRESETS["extended"]))
+    assert now.config.learner == "extended" and now.landings is not None and now.landings.count == {}
+    assert np.array_equal(now.som.x, old.som.x) and now.iteration == old.iteration
+    run(now, steps=40, goto_at=-1)
+    h2, a2 = now.to_state()
+    assert len(a2["land.pairs"]) > 0
+    back = Agent.from_state(h2, a2, expect=AgentConfig(grid="5x5", **PRESETS["thesis"]))
+    assert back.config.learner == "thesis" and back.landings is None
+    with pytest.raises(LearnerMismatchError, match="records alone"):
+        Agent.from_state(h2, a2, expect=AgentConfig(grid="5x5", **{**PRESETS["extended"], "sa_mass": True}))

@@ -52,8 +52,9 @@ def test_every_learner_option_reproduces_its_pinned_run():
 
 
 def test_the_extended_preset_learns_as_the_thesis_and_differs_only_in_its_go_to(golden):
-    """extended is the thesis's learning with G1 + G3 in go-to (learner-confirm-30): every learning
-    step is the golden thesis run's, bit for bit, until the scenario's go-to starts."""
+    """extended is the thesis's learning with G1 + G3 in go-to (learner-confirm-30) and G6's record
+    of landings and go-to over them (learner-goto-landings): every learning step is the golden
+    thesis run's, bit for bit, until the scenario's go-to starts; the checkpoint adds the record."""
     from tests.learner_golden import GOTO_AT, STEPS
 
     for name in ("ac", "sph"):
@@ -63,7 +64,9 @@ def test_the_extended_preset_learns_as_the_thesis_and_differs_only_in_its_go_to(
         # with no go-to in the run, the whole run and its checkpoint arrays are the thesis's
         plain = run(Agent(AgentConfig(**{**SCENARIOS[name], **PRESETS["extended"]})), goto_at=STEPS)  # type: ignore[arg-type]
         thesis = run(Agent(AgentConfig(**{**SCENARIOS[name], **PRESETS["thesis"]})), goto_at=STEPS)  # type: ignore[arg-type]
-        assert sorted(plain) == sorted(thesis)
+        # G6's record of where the moves went, and the posture the pending attempt sent (kept for it)
+        assert sorted(k for k in plain if not k.startswith("ckpt.land.") and k != "ckpt.pending_x") == sorted(thesis)
+        assert len(plain["ckpt.land.pairs"]) > 0 and np.array_equal(plain["ckpt.pending_x"], plain["postures"][-1])
         for key in thesis:
             assert np.array_equal(plain[key], thesis[key]), (name, key)
     # and the go-to is another: G1 widens a failed attempt's retry, G3 plans again
