@@ -659,9 +659,16 @@ class Agent:
         route = [] if s is None or self._goto_q is None or gs["done"] else [
             [a, b, pr] for a, b, pr in self.planner.greedy_route(
                 gs["target"], self._goto_q, int(s), gs["max_steps"] - gs["steps"], p=self.goto_p())]
-        return {"target": gs["target"], "steps": gs["steps"], "max_steps": gs["max_steps"],
+        info = {"target": gs["target"], "steps": gs["steps"], "max_steps": gs["max_steps"],
                 "reached": gs["reached"], "done": gs["done"], "p_reach": p,
                 "reachable": bool(gs["visited"] and p >= self.config.goto_min_p), "route": route}
+        if self.config.goto_landings and self.landings is not None:
+            # G6: the recorded hops the go-to will follow from here (states after s), [] if none;
+            # "route" stays the plan on P_SA, which it falls back to.
+            blocked = {tuple(int(v) for v in k.split(">")) for k, n in gs.get("_fails", {}).items() if n}
+            hops = None if s is None or gs["done"] else self.landings.route(int(s), int(gs["target"]), blocked)  # type: ignore[arg-type]
+            info["hops"] = list(hops or [])
+        return info
 
     def _goto_progress(self, s_c: int, attempt_mode: str, replan: bool = False) -> dict[str, Any] | None:
         gs = self.goto_state

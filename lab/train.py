@@ -167,7 +167,7 @@ def adapt_to_body(header: dict[str, Any], arrays: dict[str, np.ndarray],
     arrays["som.x"] = np.asarray(arrays["som.x"])[:, cols]
     for key in ("edge.x", "land.x"):  # L1's edge postures and G6's recorded postures hold servos too
         if key in arrays:
-            arrays[key] = np.asarray(arrays[key]).reshape(len(arrays[key]), -1)[:, cols]
+            arrays[key] = np.asarray(arrays[key])[:, cols]  # (K, dim_x), K = 0 for an empty record
     if "pending_x" in arrays:
         arrays["pending_x"] = np.asarray(arrays["pending_x"])[cols]
     agent_header = json.loads(json.dumps(agent_header))  # a copy; the caller's header stays as read

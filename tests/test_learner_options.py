@@ -1089,13 +1089,14 @@ def _landing_world(on: bool) -> Agent:
 
 def test_goto_landings_follows_the_fewest_recorded_hops_and_drops_one_that_fails():
     a = _landing_world(True)
+    assert a.goto_info(0)["hops"] == [12, 24]  # what the dashboard shows of the route it will take
     first = a.step(np.zeros(3), a.space.g[0])
     assert (first.next_goal, a.pending_kind) == (12, "landing") and np.allclose(first.x_target, 0.5)
     second = a.step(np.zeros(3), a.space.g[12])  # made it: the next hop
     assert second.next_goal == 24 and np.allclose(second.x_target, [-0.5, 0.2, 0.1])
     third = a.step(np.zeros(3), a.space.g[12])  # 12 -> 24 failed: no other route from 12, so the
     assert a.pending_kind == "node" and a.space.edge(12, third.next_goal) is not None  # P_SA go-to
-    assert a.goto_state["_fails"] == {"12>24": 1}
+    assert a.goto_state["_fails"] == {"12>24": 1} and third.goto["hops"] == []
     last = a.step(np.zeros(3), a.space.g[24])
     assert last.goto["reached"] and a.goto_state is None
 
@@ -1107,6 +1108,7 @@ def test_goto_landings_off_or_without_a_route_is_the_go_to_without_it():
     on.landings._out = None  # no recorded route from 0 now
     a, b = on.step(np.zeros(3), on.space.g[0]), off.step(np.zeros(3), off.space.g[0])
     assert a.next_goal == b.next_goal and np.array_equal(a.x_target, b.x_target) and on.pending_kind == "node"
+    assert "hops" not in off.goto_info(0) and on.goto_info(0)["hops"] == []
 
 
 def test_goto_landings_needs_the_record_and_a_thesis_checkpoint_converts_to_it():

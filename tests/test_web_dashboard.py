@@ -163,6 +163,13 @@ def test_a_running_go_to_shows_its_plan_on_both_maps(page, daemon):
         page.wait_for_function(f"document.querySelector('figure[data-key={key}]').dataset.route === '{want}'",
                                timeout=10000)
     assert f"plan {a} → {b} (60%) → {target} (25%)" in page.locator("#goto-info").inner_text()
+    # G6: a route over recorded moves is named in the top bar in place of the P_SA plan
+    daemon.goto["hops"] = [b, target]
+    page.wait_for_function("document.querySelector('#goto-info').textContent.includes('recorded hops')", timeout=10000)
+    info = page.locator("#goto-info").inner_text()
+    assert f"→ {b} → {target}" in info and "plan " not in info
+    daemon.goto["hops"] = []
+    page.wait_for_function("document.querySelector('#goto-info').textContent.includes('plan ')", timeout=10000)
     # once the go-to is over there is no plan to draw
     daemon.goto["done"] = True
     page.wait_for_function("document.querySelector('figure[data-key=mass]').dataset.route === ''", timeout=10000)

@@ -60,7 +60,10 @@ export function renderStatus() {
     let t = `go-to → ${g.posture ? g.posture + " = " : ""}state ${g.target}`;
     if (isNum(g.steps)) t += ` · ${g.steps}${isNum(g.max_steps) ? "/" + g.max_steps : ""} steps`;
     if (outcome === "running" && isNum(g.p_reach)) t += ` · p(reach) ${Math.round(100 * g.p_reach)}%`;
-    if (outcome === "running" && Array.isArray(g.route) && g.route.length) {
+    if (outcome === "running" && Array.isArray(g.hops) && g.hops.length) {
+      // G6: the moves learning recorded, followed before any plan on P_SA
+      t += ` · recorded hops ${isNum(st.state) ? st.state : "here"}` + g.hops.map((b) => ` → ${b}`).join("");
+    } else if (outcome === "running" && Array.isArray(g.route) && g.route.length) {
       // the plan from here, each attempt with its P_SA (the arrows on the maps)
       t += ` · plan ${g.route[0][0]}` + g.route.map(([, b, p]) => ` → ${b} (${Math.round(100 * p)}%)`).join("");
     }
