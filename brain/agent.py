@@ -488,13 +488,11 @@ class Agent:
                 next_goal, x_t = hop
                 self.pending_kind = "landing"
             else:
-                self.pending_kind = "node"  # _target names an edge's posture (L1, G5) itself
                 next_goal = self.planner.choose(s_c, self.rng, q=self._goto_q)  # greedy on P_SA
                 x_t = self._target(s_c, next_goal, explore=self.config.goto_explore, goto=True)
         else:
             q = self._rehearsal_q(s_c) if self.config.rehearse_every else None  # L11; None: the chooser's Q
             next_goal = self.planner.choose(s_c, self.rng, q=q)  # 6. ask the RL for the next goal
-            self.pending_kind = "node"  # _target names an edge's posture (L1) itself
             x_t = self._target(s_c, next_goal)  # 7. GetTarget (Algorithm 3)
         self.pending = (s_c, next_goal, mode)
         if self.config.keeps_sent:
@@ -511,8 +509,7 @@ class Agent:
         widen = self.radius_widen(s, goal, goto)
         if self.edges is not None and goto and self.config.goto_replay:
             e = self.space.edge(s, goal)
-            failed = (self.goto_state or {}).get("_fails", {}).get(f"{s}>{goal}", 0)
-            if e is not None and self.edges.m[e] > 0 and not failed:
+            if e is not None and self.edges.m[e] > 0 and (s, goal) not in self._goto_failed():
                 self.pending_kind = "replay"  # G5: the posture sent that last made s -> goal, itself
                 return np.clip(self.edges.x[e], -1.0, 1.0)
         if self.edges is not None:
@@ -521,15 +518,24 @@ class Agent:
             if e is not None and self.edges.earned(e):
                 self.pending_kind = "edge"
                 return self.edges.target(e, self.rng, explore, widen)
-            self.pending_kind = "node"
+        self.pending_kind = "node"  # also after a G6 hop, on a brain without edges
         return self.som.target(goal, self.rng, explore=explore, widen=widen)
 
-    def _landing_hop(self, s: int) -> tuple[int, np.ndarray] | None:
-        """G6: the first hop of the fewest recorded hops from s to the go-to's target, leaving out
-        the hops that failed in this go-to, and the posture recorded for it; None if no route."""
+    def _goto_failed(self) -> set[tuple[int, int]]:
+        """The attempts (s, g) that failed in the go-to under way (G1's ``_fails``); empty if none."""
+        fails = (self.goto_state or {}).get("_fails", {})
+        return {(int(a), int(b)) for a, b in (k.split(">") for k, n in fails.items() if n)}
+
+    def _landing_route(self, s: int) -> list[int] | None:
+        """G6: the fewest recorded hops from s to the go-to's target (the states after s), leaving
+        out the hops that failed in this go-to; None if there is none."""
         assert self.landings is not None and self.goto_state is not None
-        blocked = {tuple(int(v) for v in k.split(">")) for k, n in self.goto_state.get("_fails", {}).items() if n}
-        route = self.landings.route(s, int(self.goto_state["target"]), blocked)  # type: ignore[arg-type]
+        return self.landings.route(int(s), int(self.goto_state["target"]), self._goto_failed())
+
+    def _landing_hop(self, s: int) -> tuple[int, np.ndarray] | None:
+        """G6: the first hop of ``_landing_route`` from s and the posture recorded for it; None if
+        there is no route."""
+        route = self._landing_route(s)
         if not route:
             return None
         return route[0], np.clip(self.landings.x[(int(s), route[0])], -1.0, 1.0)
@@ -665,9 +671,7 @@ class Agent:
         if self.config.goto_landings and self.landings is not None:
             # G6: the recorded hops the go-to will follow from here (states after s), [] if none;
             # "route" stays the plan on P_SA, which it falls back to.
-            blocked = {tuple(int(v) for v in k.split(">")) for k, n in gs.get("_fails", {}).items() if n}
-            hops = None if s is None or gs["done"] else self.landings.route(int(s), int(gs["target"]), blocked)  # type: ignore[arg-type]
-            info["hops"] = list(hops or [])
+            info["hops"] = [] if s is None or gs["done"] else list(self._landing_route(s) or [])
         return info
 
     def _goto_progress(self, s_c: int, attempt_mode: str, replan: bool = False) -> dict[str, Any] | None:

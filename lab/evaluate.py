@@ -247,10 +247,11 @@ def sent_kind(agent: Agent) -> str:
 def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
     """One planned go-to move, as ``--trace`` prints it: the state it starts in, the goal the
     greedy plan picked, whose posture is sent (the node's x_g, an L1 edge's x_{s->g}, L1's
-    second step "settle", or G5's "replay" of the edge's posture itself), the attempt's success probability P_SA the plan used (G3's go-to copy
-    when on; None for a settle, which is no attempt), the goal node's mass and the edge's, and
-    GetTarget's search radius (None when go-to sends the posture itself, as a settle and a replay
-    always do)."""
+    second step "settle", G5's "replay" of the edge's posture itself, or a G6 "landing" hop's
+    recorded posture), the attempt's success probability P_SA the plan used (G3's go-to copy when
+    on; None for a settle, which is no attempt, and for a hop beyond r_a), the goal node's mass and
+    the edge's, and GetTarget's search radius (None when go-to sends a posture itself, as a
+    settle, a replay and a landing hop always do)."""
     s, g = int(res.state), int(res.next_goal)
     e = agent.space.edge(s, g)
     kind = sent_kind(agent)
@@ -273,6 +274,22 @@ GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "
               "adapt": ("goto_adapt", True), "full": ("goto_full", True),
               "replay": ("goto_replay", True), "landings": ("goto_landings", True),
               "edge": ("target_edges", True)}
+# What each go-to setting does, as `curiosom evaluate --help` says it (one entry per GOTO_FLAGS name)
+GOTO_HELP = {
+    "exact": "go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)",
+    "widen": "G1: each failed go-to attempt at s->g doubles that attempt's search radius (goto_widen=True)",
+    "retry": "G2: go-to plans a failed attempt as a retry from where it started (goto_retry=True)",
+    "adapt": "G3: each go-to attempt's outcome is counted in that go-to's own P_SA and the plan "
+        "solved again (goto_adapt=True)",
+    "full": "G4: go-to values where failed attempts led, as the brain recorded them (goto_full=True; "
+        "a brain trained with --record-outcomes)",
+    "replay": "G5: a go-to attempt whose edge holds the posture sent that last made that move sends it "
+        "itself until it fails in that go-to (goto_replay=True; a brain with --edge-x sent)",
+    "landings": "G6: a go-to follows the fewest hops that training recorded to its target, sending "
+        "each hop's posture (goto_landings=True; a brain trained with --record-landings)",
+    "edge": "a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
+        "(largest mass) of the cells it touches, not the one the tie falls to",
+}
 GOTO_WEIGHT = "adapt-weight="  # "adapt-weight=K": G3w's goto_adapt_weight K (with "adapt")
 # Not a brain's field: which state a named posture's go-to aims at (target_state's ``edges``)
 TARGET_FIELDS = ("target_edges",)
@@ -722,34 +739,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="step limit of one go-to (default the brain's, 30)")
     p.add_argument("--threshold", type=float, default=0.5, help="success rate for a direction to count as working")
     p.add_argument("--jobs", type=int, default=1, help="runs evaluated in parallel (at most 2 on this machine)")
-    p.add_argument("--goto-exact", action="store_true",
-                   help="go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)")
-    p.add_argument("--goto-widen", action="store_true",
-                   help="G1: each failed go-to attempt at s->g doubles that attempt's search radius (goto_widen=True)")
-    p.add_argument("--goto-retry", action="store_true",
-                   help="G2: go-to plans a failed attempt as a retry from where it started (goto_retry=True)")
-    p.add_argument("--goto-adapt", action="store_true",
-                   help="G3: each go-to attempt's outcome is counted in that go-to's own P_SA and the plan "
-                        "solved again (goto_adapt=True)")
-    p.add_argument("--goto-full", action="store_true",
-                   help="G4: go-to values where failed attempts led, as the brain recorded them (goto_full=True; "
-                        "a brain trained with --record-outcomes)")
-    p.add_argument("--goto-replay", action="store_true",
-                   help="G5: a go-to attempt whose edge holds the posture sent that last made that move sends it "
-                        "itself until it fails in that go-to (goto_replay=True; a brain with --edge-x sent)")
-    p.add_argument("--goto-landings", action="store_true",
-                   help="G6: a go-to follows the fewest hops that training recorded to its target, sending "
-                        "each hop's posture (goto_landings=True; a brain trained with --record-landings)")
-    p.add_argument("--goto-edge", action="store_true",
-                   help="a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
-                        "(largest mass) of the cells it touches, not the one the tie falls to")
+    for name in GOTO_FLAGS:  # one store_true flag per go-to setting, read back by cmd_evaluate
+        p.add_argument(f"--goto-{name}", action="store_true", help=GOTO_HELP[name])
     p.add_argument("--goto-adapt-weight", type=float, default=None, metavar="K",
                    help="G3w: one of the go-to's own outcomes counts as K learned ones (goto_adapt_weight; "
                         "with G3, the brain's or --goto-adapt)")
     p.add_argument("--trace", metavar="TEST[:TRIAL]",
                    help="play one trial of one test (right, left, belly, cw, ccw, sitting; trial 0 unless "
                         "given) as the evaluation plays it, and print every go-to move: state, goal, the "
-                        "posture sent (node, edge, settle or replay), P_SA, masses, radius, where the body landed")
+                        "posture sent (node, edge, settle, replay or landing), P_SA, masses, radius, where the body landed")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
