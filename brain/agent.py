@@ -71,6 +71,13 @@ class AgentConfig:
     # that fails in that go-to; with no recorded route, the go-to without G6 (goto_landings).
     record_landings: bool = False
     goto_landings: bool = False
+    # G7 (beyond the thesis; L1's second step, section 6.2.6, in a go-to): a go-to move that lands
+    # in the target, with steps left, is followed by one move to the target node's posture x_g
+    # itself (a "settle"), and the go-to is done only once a settle leaves the body in the target;
+    # if it does not, the go-to goes on from where it is. On the 2-axis sensor one tilt cell holds
+    # more than one body (a side and a sitting lean, section 6.1.2), and a G6 hop's posture was
+    # sent from another start; x_g is the posture the hyperSOM learnt for the state.
+    goto_settle: bool = False
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -472,16 +479,17 @@ class Agent:
         goto_info = None
         if self.goto_state is not None:
             replan = self.config.goto_adapt and attempt_mode == "goto" and kind != "settle"
-            goto_info = self._goto_progress(s_c, attempt_mode, replan)
+            goto_info = self._goto_progress(s_c, attempt_mode, replan, kind)
         mode = "goto" if self.goto_state is not None else "learn"
         # With edge_use "goto" a go-to arrival is left from x_{A->B} itself: that posture is one
         # the body arrived in B with, and learning (the thesis's) never settles either.
         settle = kind == "edge" and bool(success) and self.config.edge_use == "both"
-        if settle:
+        arrived = mode == "goto" and bool(self.goto_state.pop("_settle", False))  # G7
+        if settle or arrived:
             # L1: arrived in B with x_{A->B}; the second step goes to x_B, so that B is always
-            # left from the same posture (section 6.2.6).
+            # left from the same posture (section 6.2.6). G7: a go-to's arrival in its target.
             next_goal, x_t, self.pending_kind = s_c, np.clip(self.som.x[s_c], -1.0, 1.0), "settle"
-            self.settles += 1
+            self.settles += int(settle)
         elif mode == "goto":
             hop = self._landing_hop(s_c) if self.config.goto_landings else None
             if hop is not None:  # G6: the next recorded hop toward the target, its posture itself
@@ -674,12 +682,16 @@ class Agent:
             info["hops"] = [] if s is None or gs["done"] else list(self._landing_route(s) or [])
         return info
 
-    def _goto_progress(self, s_c: int, attempt_mode: str, replan: bool = False) -> dict[str, Any] | None:
+    def _goto_progress(self, s_c: int, attempt_mode: str, replan: bool = False,
+                       kind: str = "node") -> dict[str, Any] | None:
         gs = self.goto_state
         assert gs is not None
         if attempt_mode == "goto":
             gs["steps"] += 1
-        if s_c == gs["target"]:
+        if (s_c == gs["target"] and self.config.goto_settle and attempt_mode == "goto" and kind != "settle"
+                and gs["steps"] < gs["max_steps"]):
+            gs["_settle"] = True  # G7: arrived by a go-to move; the next move goes to x_g itself
+        elif s_c == gs["target"]:
             gs["reached"] = gs["done"] = True
         elif gs["steps"] >= gs["max_steps"]:
             gs["done"] = True

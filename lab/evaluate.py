@@ -273,7 +273,7 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
               "adapt": ("goto_adapt", True), "full": ("goto_full", True),
               "replay": ("goto_replay", True), "landings": ("goto_landings", True),
-              "edge": ("target_edges", True)}
+              "settle": ("goto_settle", True), "edge": ("target_edges", True)}
 # What each go-to setting does, as `curiosom evaluate --help` says it (one entry per GOTO_FLAGS name)
 GOTO_HELP = {
     "exact": "go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)",
@@ -287,6 +287,9 @@ GOTO_HELP = {
         "itself until it fails in that go-to (goto_replay=True; a brain with --edge-x sent)",
     "landings": "G6: a go-to follows the fewest hops that training recorded to its target, sending "
         "each hop's posture (goto_landings=True; a brain trained with --record-landings)",
+    "settle": "G7: a go-to move that lands in the target is followed by one move to the target's "
+        "node posture x_g itself, and the go-to ends once that leaves the body in the target "
+        "(goto_settle=True)",
     "edge": "a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
         "(largest mass) of the cells it touches, not the one the tie falls to",
 }

@@ -1143,3 +1143,47 @@ def test_a_checkpoint_converts_to_and_from_the_landing_record_and_the_old_extend
     assert back.config.learner == "thesis" and back.landings is None
     with pytest.raises(LearnerMismatchError, match="records alone"):
         Agent.from_state(h2, a2, expect=AgentConfig(grid="5x5", **{**PRESETS["extended"], "sa_mass": True}))
+
+
+# -- G7: a go-to settles on the target's node posture -----------------------------------------
+def _settle_world(max_steps: int = 10) -> Agent:
+    a = _landing_world(True)
+    a.config = AgentConfig(dim_x=3, record_landings=True, goto_landings=True, goto_settle=True)
+    a.som.x[24] = [0.3, -0.4, 0.7]  # the target's own posture, unlike every hop's
+    a.goto_state["max_steps"] = max_steps
+    return a
+
+
+def test_goto_settle_sends_the_targets_posture_on_arrival_and_ends_once_it_holds():
+    a = _settle_world()
+    a.step(np.zeros(3), a.space.g[0])
+    a.step(np.zeros(3), a.space.g[12])
+    arrived = a.step(np.zeros(3), a.space.g[24])  # the hop 12 -> 24 made it: not done yet
+    assert not arrived.goto["done"] and a.goto_state is not None
+    assert (arrived.next_goal, a.pending_kind) == (24, "settle") and np.allclose(arrived.x_target, [0.3, -0.4, 0.7])
+    held = a.step(np.zeros(3), a.space.g[24])
+    assert held.goto["reached"] and held.goto["steps"] == 3 and a.goto_state is None
+
+
+def test_goto_settle_that_leaves_the_target_goes_on_and_fails_no_attempt():
+    a = _settle_world()
+    for s in (0, 12, 24):
+        a.step(np.zeros(3), a.space.g[s])
+    left = a.step(np.zeros(3), a.space.g[12])  # the settle knocked the body back into 12
+    assert not left.goto["done"] and left.goto["steps"] == 3
+    assert (left.next_goal, a.pending_kind) == (24, "landing")  # the hop again, from 12
+    assert a.goto_state["_fails"] == {}  # a settle is no attempt: nothing failed
+    again = a.step(np.zeros(3), a.space.g[24])
+    assert a.pending_kind == "settle" and not again.goto["done"]
+
+
+def test_goto_settle_needs_a_step_left_and_off_ends_on_arrival():
+    a = _settle_world(max_steps=2)
+    a.step(np.zeros(3), a.space.g[0])
+    a.step(np.zeros(3), a.space.g[12])
+    last = a.step(np.zeros(3), a.space.g[24])  # arrived with the last step: reached, no settle
+    assert last.goto["reached"] and a.goto_state is None
+    b = _landing_world(True)
+    for s in (0, 12):
+        b.step(np.zeros(3), b.space.g[s])
+    assert b.step(np.zeros(3), b.space.g[24]).goto["reached"] and b.goto_state is None
