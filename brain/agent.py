@@ -78,6 +78,10 @@ class AgentConfig:
     # more than one body (a side and a sitting lean, section 6.1.2), and a G6 hop's posture was
     # sent from another start; x_g is the posture the hyperSOM learnt for the state.
     goto_settle: bool = False
+    # G7b (learner-goto-settle, seeds 0-9: G7 alone lost 0.73 -> 0.67, a settle on a barely learnt
+    # x_g knocking the body out of the target again at every arrival): a settle that leaves the
+    # target is not made again in that go-to; its next arrival ends it, as without G7.
+    goto_settle_once: bool = False
     vi_tol: float = 1e-6  # relative tolerance of the warm-started value iteration
     vi_max_sweeps: int = 100
     # Learner options beyond the thesis (docs/algorithm.md, "Learner options"); the defaults are
@@ -175,6 +179,8 @@ class AgentConfig:
             ("goto_replay", not self.goto_replay or (self.edge_postures and self.edge_x == "sent"),
              "False without edge_postures and edge_x 'sent' (G5 replays the posture sent that made a move, "
              "which only L14's edges keep; --edge-use record keeps them without using them elsewhere)"),
+            ("goto_settle_once", not self.goto_settle_once or self.goto_settle,
+             "False without goto_settle (G7b says when G7 stops settling)"),
             ("goto_landings", not self.goto_landings or self.record_landings,
              "False without record_landings (G6 follows the landings that learning recorded)"),
             ("goto_adapt_weight", self.goto_adapt or self.goto_adapt_weight == 1.0,
@@ -688,8 +694,11 @@ class Agent:
         assert gs is not None
         if attempt_mode == "goto":
             gs["steps"] += 1
+        if kind == "settle" and s_c != gs["target"] and attempt_mode == "goto":
+            gs["_settled_out"] = True  # G7b: this go-to settles no more
+        once = self.config.goto_settle_once and gs.get("_settled_out", False)
         if (s_c == gs["target"] and self.config.goto_settle and attempt_mode == "goto" and kind != "settle"
-                and gs["steps"] < gs["max_steps"]):
+                and gs["steps"] < gs["max_steps"] and not once):
             gs["_settle"] = True  # G7: arrived by a go-to move; the next move goes to x_g itself
         elif s_c == gs["target"]:
             gs["reached"] = gs["done"] = True

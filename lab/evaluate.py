@@ -273,7 +273,8 @@ def trace_row(agent: Agent, res: Any) -> dict[str, Any]:
 GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "retry": ("goto_retry", True),
               "adapt": ("goto_adapt", True), "full": ("goto_full", True),
               "replay": ("goto_replay", True), "landings": ("goto_landings", True),
-              "settle": ("goto_settle", True), "edge": ("target_edges", True)}
+              "settle": ("goto_settle", True),
+              "settle-once": ("goto_settle_once", True), "edge": ("target_edges", True)}
 # What each go-to setting does, as `curiosom evaluate --help` says it (one entry per GOTO_FLAGS name)
 GOTO_HELP = {
     "exact": "go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)",
@@ -290,6 +291,8 @@ GOTO_HELP = {
     "settle": "G7: a go-to move that lands in the target is followed by one move to the target's "
         "node posture x_g itself, and the go-to ends once that leaves the body in the target "
         "(goto_settle=True)",
+    "settle-once": "G7b: with G7, a settle that leaves the target is not made again in that go-to "
+        "(goto_settle_once=True)",
     "edge": "a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
         "(largest mass) of the cells it touches, not the one the tie falls to",
 }
@@ -694,7 +697,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if not getattr(args, "verbose", False):
         # Two INFO lines (connect/close) per trial would bury the table.
         logging.getLogger("hardware.sim.robot").setLevel(logging.WARNING)
-    goto = goto_overrides([n for n in GOTO_FLAGS if getattr(args, f"goto_{n}")])
+    goto = goto_overrides([n for n in GOTO_FLAGS if getattr(args, f"goto_{n}".replace("-", "_"))])
     if args.goto_adapt_weight is not None:
         if not (math.isfinite(args.goto_adapt_weight) and args.goto_adapt_weight > 0):
             raise CliError(f"--goto-adapt-weight must be a finite number > 0, got {args.goto_adapt_weight}")

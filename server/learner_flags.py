@@ -115,6 +115,9 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--goto-settle", action="store_true", default=None,
                    help="G7: a go-to move that lands in the target is followed by one move to the target's "
                         "node posture itself; the go-to ends once that leaves the body in the target")
+    g.add_argument("--goto-settle-once", action="store_true", default=None,
+                   help="G7b: a G7 settle that leaves the target is not made again in that go-to "
+                        "(needs --goto-settle)")
     g.add_argument("--goto-replay", action="store_true", default=None,
                    help="G5: a go-to attempt whose edge holds the posture sent that last made that move sends "
                         "it itself, until it fails in that go-to (needs --edge-postures --edge-x sent)")

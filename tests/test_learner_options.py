@@ -1187,3 +1187,15 @@ def test_goto_settle_needs_a_step_left_and_off_ends_on_arrival():
     for s in (0, 12):
         b.step(np.zeros(3), b.space.g[s])
     assert b.step(np.zeros(3), b.space.g[24]).goto["reached"] and b.goto_state is None
+
+
+def test_goto_settle_once_stops_settling_after_a_settle_that_left():
+    a = _settle_world()
+    a.config = AgentConfig(dim_x=3, record_landings=True, goto_landings=True, goto_settle=True, goto_settle_once=True)
+    for s in (0, 12, 24):
+        a.step(np.zeros(3), a.space.g[s])
+    a.step(np.zeros(3), a.space.g[12])  # the settle left the target
+    again = a.step(np.zeros(3), a.space.g[24])  # the next arrival ends the go-to
+    assert again.goto["reached"] and a.goto_state is None
+    with pytest.raises(ValueError, match="goto_settle_once must be False without goto_settle"):
+        AgentConfig(goto_settle_once=True)
