@@ -78,6 +78,11 @@ class AgentConfig:
     # more than one body (a side and a sitting lean, section 6.1.2), and a G6 hop's posture was
     # sent from another start; x_g is the posture the hyperSOM learnt for the state.
     goto_settle: bool = False
+    # G8 (learner-goto-landings' cells, seeds 0-9: a recorded hop made its move 0.34 of the time
+    # when learning had recorded it once, 0.89 when 30 times or more): which recorded route G6
+    # follows. "hops": the fewest hops (G6 itself); "likely": the route whose hops are likeliest to
+    # succeed in turn, a hop recorded c times counting as c / (c + 2).
+    goto_landings_route: str = "hops"
     # G7b (learner-goto-settle, seeds 0-9: G7 alone lost 0.73 -> 0.67, a settle on a barely learnt
     # x_g knocking the body out of the target again at every arrival): a settle that leaves the
     # target is not made again in that go-to; its next arrival ends it, as without G7.
@@ -179,6 +184,9 @@ class AgentConfig:
             ("goto_replay", not self.goto_replay or (self.edge_postures and self.edge_x == "sent"),
              "False without edge_postures and edge_x 'sent' (G5 replays the posture sent that made a move, "
              "which only L14's edges keep; --edge-use record keeps them without using them elsewhere)"),
+            ("goto_landings_route", self.goto_landings_route in ("hops", "likely"), "'hops' or 'likely'"),
+            ("goto_landings_route", self.goto_landings_route == "hops" or self.goto_landings,
+             "'hops' without goto_landings (G8 says which recorded route G6 follows)"),
             ("goto_settle_once", not self.goto_settle_once or self.goto_settle,
              "False without goto_settle (G7b says when G7 stops settling)"),
             ("goto_landings", not self.goto_landings or self.record_landings,
@@ -295,6 +303,36 @@ class Landings:
                         return path[::-1]
                     nxt.append(b)
             frontier = nxt
+        return None
+
+    def likely_route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
+        """G8: the recorded route from s to target whose hops are likeliest to succeed in turn,
+        each hop recorded c times taken to succeed with c / (c + 2): the states after s, or None.
+        Dijkstra on -log of it; of equally likely routes the shorter, then the lower states."""
+        import heapq
+
+        out: dict[int, list[int]] = {}
+        for (a, b) in self.count:
+            out.setdefault(a, []).append(b)
+        best = {int(s): 0.0}
+        heap: list[tuple[float, int, tuple[int, ...]]] = [(0.0, 0, ())]
+        done: set[int] = set()
+        while heap:
+            cost, _, path = heapq.heappop(heap)
+            a = path[-1] if path else int(s)
+            if a in done:
+                continue
+            done.add(a)
+            if a == target and path:
+                return list(path)
+            for b in out.get(a, ()):
+                if (a, b) in blocked or b in done:
+                    continue
+                c = self.count[(a, b)]
+                nc = cost - math.log(c / (c + 2.0))
+                if nc < best.get(b, math.inf) - 1e-12:
+                    best[b] = nc
+                    heapq.heappush(heap, (nc, len(path) + 1, (*path, b)))
         return None
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -544,7 +582,8 @@ class Agent:
         """G6: the fewest recorded hops from s to the go-to's target (the states after s), leaving
         out the hops that failed in this go-to; None if there is none."""
         assert self.landings is not None and self.goto_state is not None
-        return self.landings.route(int(s), int(self.goto_state["target"]), self._goto_failed())
+        route = self.landings.likely_route if self.config.goto_landings_route == "likely" else self.landings.route
+        return route(int(s), int(self.goto_state["target"]), self._goto_failed())
 
     def _landing_hop(self, s: int) -> tuple[int, np.ndarray] | None:
         """G6: the first hop of ``_landing_route`` from s and the posture recorded for it; None if

@@ -274,7 +274,8 @@ GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "
               "adapt": ("goto_adapt", True), "full": ("goto_full", True),
               "replay": ("goto_replay", True), "landings": ("goto_landings", True),
               "settle": ("goto_settle", True),
-              "settle-once": ("goto_settle_once", True), "edge": ("target_edges", True)}
+              "settle-once": ("goto_settle_once", True), "likely": ("goto_landings_route", "likely"),
+              "edge": ("target_edges", True)}
 # What each go-to setting does, as `curiosom evaluate --help` says it (one entry per GOTO_FLAGS name)
 GOTO_HELP = {
     "exact": "go-to sends each node's posture x_i itself, not GetTarget around it (goto_explore=False)",
@@ -293,6 +294,8 @@ GOTO_HELP = {
         "(goto_settle=True)",
     "settle-once": "G7b: with G7, a settle that leaves the target is not made again in that go-to "
         "(goto_settle_once=True)",
+    "likely": "G8: G6 follows the recorded route whose hops are likeliest to succeed in turn, a hop "
+        "recorded c times counting as c / (c + 2) (goto_landings_route='likely'; with G6)",
     "edge": "a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "
         "(largest mass) of the cells it touches, not the one the tie falls to",
 }

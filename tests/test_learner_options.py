@@ -1199,3 +1199,40 @@ def test_goto_settle_once_stops_settling_after_a_settle_that_left():
     assert again.goto["reached"] and a.goto_state is None
     with pytest.raises(ValueError, match="goto_settle_once must be False without goto_settle"):
         AgentConfig(goto_settle_once=True)
+
+
+# -- G8: the likeliest recorded route --------------------------------------------------------
+def test_likely_route_prefers_often_recorded_hops_to_a_rare_shortcut_and_drops_blocked_ones():
+    from brain.agent import Landings
+
+    land = Landings(dim_x=2)
+    land.record(0, 24, np.zeros(2))  # once: 1/3 by c / (c + 2)
+    for _ in range(10):  # ten times each: (10/12)^2 = 0.69
+        land.record(0, 12, np.ones(2))
+        land.record(12, 24, np.ones(2))
+    assert land.route(0, 24, set()) == [24]  # G6: the fewest hops
+    assert land.likely_route(0, 24, set()) == [12, 24]  # G8: the likeliest
+    assert land.likely_route(0, 24, {(12, 24)}) == [24]
+    assert land.likely_route(0, 24, {(12, 24), (0, 24)}) is None and land.likely_route(24, 0, set()) is None
+    for _ in range(10):  # as likely as through 12: the lower state first
+        land.record(0, 6, np.zeros(2))
+        land.record(6, 24, np.zeros(2))
+    assert land.likely_route(0, 24, set()) == [6, 24]
+    land.record(12, 24, np.ones(2))  # now through 12 is likelier
+    assert land.likely_route(0, 24, set()) == [12, 24]
+
+
+def test_goto_landings_route_likely_steers_the_go_to_and_is_checked():
+    a = _landing_world(True)
+    a.config = AgentConfig(dim_x=3, record_landings=True, goto_landings=True, goto_landings_route="likely")
+    for _ in range(5):  # 0 -> 6 -> 12 -> 24 now recorded often; 0 -> 12 once
+        a.landings.record(0, 6, np.full(3, 0.9))
+        a.landings.record(6, 12, np.full(3, 0.9))
+        a.landings.record(12, 24, np.array([-0.5, 0.2, 0.1]))
+    assert a.goto_info(0)["hops"] == [6, 12, 24]
+    first = a.step(np.zeros(3), a.space.g[0])
+    assert (first.next_goal, a.pending_kind) == (6, "landing") and np.allclose(first.x_target, 0.9)
+    with pytest.raises(ValueError, match="goto_landings_route must be 'hops' or 'likely'"):
+        AgentConfig(record_landings=True, goto_landings=True, goto_landings_route="short")
+    with pytest.raises(ValueError, match="goto_landings_route must be 'hops' without goto_landings"):
+        AgentConfig(goto_landings_route="likely")
