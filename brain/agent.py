@@ -578,12 +578,25 @@ class Agent:
         fails = (self.goto_state or {}).get("_fails", {})
         return {(int(a), int(b)) for a, b in (k.split(">") for k, n in fails.items() if n)}
 
+    def recorded_route(self, s: int, target: int) -> list[int] | None:
+        """G6: the recorded hops a go-to from s to target would start on (the states after s, [] when
+        s is the target), as ``_landing_route`` finds them before any hop has failed; None without
+        ``goto_landings`` or with no recorded route. Changes nothing."""
+        if not self.config.goto_landings or self.landings is None:
+            return None
+        return [] if int(s) == int(target) else self._find_route(int(s), int(target), set())
+
+    def _find_route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
+        """G6's route, or G8's likeliest with goto_landings_route "likely"."""
+        assert self.landings is not None
+        find = self.landings.likely_route if self.config.goto_landings_route == "likely" else self.landings.route
+        return find(s, target, blocked)
+
     def _landing_route(self, s: int) -> list[int] | None:
         """G6: the fewest recorded hops from s to the go-to's target (the states after s), leaving
         out the hops that failed in this go-to; None if there is none."""
         assert self.landings is not None and self.goto_state is not None
-        route = self.landings.likely_route if self.config.goto_landings_route == "likely" else self.landings.route
-        return route(int(s), int(self.goto_state["target"]), self._goto_failed())
+        return self._find_route(int(s), int(self.goto_state["target"]), self._goto_failed())
 
     def _landing_hop(self, s: int) -> tuple[int, np.ndarray] | None:
         """G6: the first hop of ``_landing_route`` from s and the posture recorded for it; None if

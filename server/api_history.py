@@ -426,7 +426,8 @@ async def goto_preview(runtime: RuntimeDep, state: int | None = Query(None, ge=0
                        posture: Posture | None = None) -> dict[str, Any]:
     """The target, the probability that the go-to policy reaches it from the current state
     within the step limit, and its plan from there (``route``, [state, goal, P_SA] per attempt
-    if each succeeds), as ``POST /api/goto`` would start it; nothing is started. Computed on
+    if each succeeds), as ``POST /api/goto`` would start it; with G6 (the extended learner),
+    ``hops``, the recorded hops it follows first (None when it has none); nothing is started. Computed on
     the loop because it reads the live brain (a value iteration over the states, milliseconds)."""
     if (state is None) == (posture is None):
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "give exactly one of state, posture")
@@ -443,8 +444,11 @@ async def goto_preview(runtime: RuntimeDep, state: int | None = Query(None, ge=0
     p = float(reach[here]) if here is not None else 0.0
     visited = bool(agent.visits[target] > 0)
     route = [] if here is None else [list(r) for r in agent.planner.greedy_route(target, q, here, steps)]
+    # G6: the recorded hops the go-to would follow first (None: no G6, or no recorded route)
+    hops = None if here is None else agent.recorded_route(here, target)
     return {"target": target, "posture": posture, "from": here, "p_reach": p, "max_steps": steps,
-            "visited": visited, "reachable": bool(visited and p >= agent.config.goto_min_p), "route": route}
+            "visited": visited, "reachable": bool(visited and p >= agent.config.goto_min_p), "route": route,
+            "hops": hops}
 
 
 @router.get("/skills")

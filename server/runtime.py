@@ -474,7 +474,8 @@ class Runtime:
         step limit, on the P_SA of now (``Agent.goto_plan``, as a go-to by name would aim), and
         for a route of several legs their product. A path counts only if every attempt on it
         succeeds (the preview's p(reach)): the success model does not know where a miss leads.
-        Nothing moves and nothing is learnt; the body's own answer is ``curiosom evaluate``'s."""
+        With G6 each test also says, per leg, the recorded hops its go-to starts on (``hops``) and
+        whether every leg has them (``recorded``). Nothing moves and nothing is learnt; the body's own answer is ``curiosom evaluate``'s."""
         agent = self.agent
         # The belief changes only when the brain steps: one computation per brain iteration, so
         # polling clients (or a page hammering this unauthenticated GET) cannot keep the event
@@ -497,8 +498,16 @@ class Runtime:
         tests = []
         for name, route in routes.items():
             legs = [leg(a, b) for a, b in zip(route, route[1:])]
-            tests.append({"name": name, "route": list(route), "legs": legs, "p": float(np.prod(legs)),
-                          "visited": all(bool(agent.visits[states[n]] > 0) for n in route)})
+            test = {"name": name, "route": list(route), "legs": legs, "p": float(np.prod(legs)),
+                    "visited": all(bool(agent.visits[states[n]] > 0) for n in route)}
+            if agent.config.goto_landings:
+                # G6: per leg the recorded hops its go-to starts on (None: none recorded); on
+                # learner-goto-landings' seeds 0-9 a go-to that started on one arrived 0.89 of
+                # the time (630 go-tos), one with none never (70), whatever P_SA believed.
+                hops = [agent.recorded_route(states[a], states[b]) for a, b in zip(route, route[1:])]
+                test["hops"] = hops
+                test["recorded"] = all(h is not None for h in hops)
+            tests.append(test)
         out = {"iteration": self.iteration, "max_steps": steps, "states": states, "tests": tests}
         self._skills = (key, out)
         return out

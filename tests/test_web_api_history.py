@@ -134,6 +134,46 @@ def test_goto_preview_starts_nothing(runs) -> None:
     assert client.get("/api/goto/preview", params={"posture": "upside-down"}).status_code == 422
 
 
+def test_goto_preview_and_skills_show_g6s_recorded_routes(tmp_path) -> None:
+    """The extended learner's go-to follows recorded hops first (G6): the preview names the route
+    it starts on and the skills say per leg whether one is recorded; both as the brain finds them."""
+    import numpy as np
+
+    from brain import Agent, AgentConfig
+    from brain.learner import PRESETS
+
+    with daemon(tmp_path, fast=True, token=TOKEN, agent=dict(PRESETS["extended"])) as (client, runtime):
+        wait_for(lambda: runtime.iteration >= 3)
+        client.post("/api/pause", headers=H)
+        wait_for(lambda: client.get("/api/status").json()["phase"] == "idle")
+        agent = runtime.agent
+        assert agent.config.goto_landings
+        here = runtime.state
+        far, mid = (here + 12) % 25, (here + 6) % 25
+        agent.landings.count.clear(), agent.landings.x.clear()
+        agent.landings._out = None
+        assert client.get("/api/goto/preview", params={"state": far}).json()["hops"] is None
+        agent.landings.record(here, mid, np.zeros(agent.config.dim_x))
+        agent.landings.record(mid, far, np.zeros(agent.config.dim_x))
+        pv = client.get("/api/goto/preview", params={"state": far}).json()
+        assert pv["hops"] == [mid, far] == agent.recorded_route(here, far)
+        assert client.get("/api/goto/preview", params={"state": here}).json()["hops"] == []
+        st = runtime.resolve_target
+        names = ("back", "right", "left", "belly", "sitting")
+        for a in names:  # every leg of every test recorded, one hop each
+            for b in names:
+                if st(posture=a) != st(posture=b):
+                    agent.landings.record(st(posture=a), st(posture=b), np.zeros(agent.config.dim_x))
+        runtime._skills = None  # the skills' answer is cached per brain iteration
+        sk = client.get("/api/skills").json()
+        for t in sk["tests"]:
+            want = [agent.recorded_route(sk["states"][a], sk["states"][b]) for a, b in zip(t["route"], t["route"][1:])]
+            assert t["hops"] == want and t["recorded"] is True and all(len(h) == 1 for h in want)
+    assert Agent(AgentConfig(grid="5x5")).recorded_route(0, 5) is None  # no G6: nothing to say
+    with daemon(tmp_path / "thesis", fast=True, token=TOKEN, paused=True, agent=dict(PRESETS["thesis"])) as (client, _):
+        assert all("hops" not in t for t in client.get("/api/skills").json()["tests"])
+
+
 def _reach(planner, start: int, target: int, steps: int) -> float:
     """An oracle for one leg: the thesis's go-to values, then the greedy policy's reach."""
     _, q = planner.goto_values(target)

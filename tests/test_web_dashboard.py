@@ -146,6 +146,24 @@ def test_clicking_a_cell_starts_a_goto(page, daemon):
     assert page.errors == []
 
 
+def test_a_recorded_route_starts_a_hopeless_looking_go_to_without_asking(page, daemon):
+    """With G6 the preview's ``hops`` (a recorded route) is followed first, so a p(reach) of 0 on
+    P_SA asks nothing; without hops the same target asks (test_web_defects)."""
+    open_live(page, daemon)
+    target = next(s["index"] for s in CART["states"] if s["k"][:2] == [4, 2])
+    daemon.p_reach = {target: 0.0}
+    daemon.hops = {target: [target]}
+    daemon.goto_step_success = 0.0
+    daemon.goto_max_steps = 100000
+    x, y = page.evaluate("i => { const s = window.curiosom.state.geometry.byIndex.get(i);"
+                         " return window.curiosom.project('mass', 0, s.point[0], s.point[1]); }", target)
+    page.mouse.click(x, y)
+    assert wait_until(lambda: posts(daemon, "/api/goto"))
+    assert posts(daemon, "/api/goto")[-1]["body"] == {"state": target}
+    assert page.locator("#confirm[open]").count() == 0
+    assert page.errors == []
+
+
 def test_a_running_go_to_shows_its_plan_on_both_maps(page, daemon):
     open_live(page, daemon)
     a, b = (next(s["index"] for s in CART["states"] if s["k"][:2] == k) for k in ([1, 3], [2, 3]))
@@ -393,6 +411,26 @@ def test_the_status_strip_names_a_preset_and_only_what_the_run_adds_to_it(page):
         d.server.stop()
 
 
+def test_the_skills_panel_marks_the_tests_learning_recorded_a_route_for(page):
+    d = serve(CART, period=0.1)
+    d.skills = [dict(t, hops=[[14]], recorded=True) if t["name"] == "back->belly"
+                else dict(t, hops=[None] * len(t["legs"]), recorded=False) for t in sample_skills()]
+    try:
+        open_live(page, d)
+        page.wait_for_function("document.querySelectorAll('#skills tbody tr').length === 5", timeout=8000)
+        marks = page.locator("#skills .rec")
+        assert marks.count() == 1
+        cell = page.locator("#skills tbody tr[data-test='back->belly'] td:nth-child(2)")
+        assert cell.locator(".rec").inner_text() == "recorded" and cell.locator(".p .v").inner_text() == "10%"
+        title = cell.locator(".rec").get_attribute("title")
+        assert "back → belly: state 14" in title and "0.89" in title
+        # the notation is still P_SA's: 10% one way and 55% the other is "←"
+        assert page.locator("#skills tbody tr[data-test='back->belly'] td.cell").inner_text() == "←"
+        assert page.errors == []
+    finally:
+        d.server.stop()
+
+
 def test_the_skills_panel_is_the_thesis_table_of_the_brains_belief(page):
     d = serve(CART, period=0.1)
     d.skills = sample_skills()
@@ -408,6 +446,7 @@ def test_the_skills_panel_is_the_thesis_table_of_the_brains_belief(page):
         assert roll.get_attribute("title") == "back → right → belly → left → back: 90% × 80% × 90% × 90%"
         assert "unvisited" in page.locator("#skills tbody tr[data-test='back->sitting'] .p").get_attribute("class")
         assert page.locator("#skills-note").inner_text().startswith("as of iteration ")
+        assert page.locator("#skills .rec").count() == 0  # no G6 (no "recorded" in the answer): no mark
         # it follows the brain: a changed belief is shown at the next poll
         d.skills = [dict(t, p=0.95, legs=[0.95]) if t["name"] == "left->back" else t for t in d.skills]
         page.wait_for_function("""() => document.querySelector("#skills tbody tr[data-test='back->left'] td.cell")

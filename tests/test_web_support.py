@@ -250,6 +250,7 @@ class FakeDaemon:
         self.robot_config: dict[str, Any] = {"name": "fake", "tilt_axes": 2}  # /api/config's robot
         self.learner: dict[str, Any] = {}  # /api/config's learner and learner_differs, when a test sets them
         self.skills: list[dict[str, Any]] = []  # /api/skills's tests, when a test sets them
+        self.hops: dict[int, list[int]] = {}  # per go-to target, G6's recorded route in the preview
         # If set, a go-to's step succeeds with this probability whatever p_reach says: a test
         # can show a p(reach) that needs no confirmation yet keep the go-to running.
         self.goto_step_success: float | None = None
@@ -376,7 +377,8 @@ class FakeDaemon:
         target = self._target(body)
         p = self.p_reach.get(target, 0.5)
         return {"target": target, "posture": body.get("posture"), "from": self.state, "p_reach": p,
-                "max_steps": self.goto_max_steps, "visited": p > 0, "reachable": p >= 0.25}
+                "max_steps": self.goto_max_steps, "visited": p > 0, "reachable": p >= 0.25,
+                "hops": self.hops.get(target)}
 
     # -- commands, shared by REST and websocket
     def _command(self, cmd: str, body: dict[str, Any]) -> dict[str, Any]:

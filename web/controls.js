@@ -30,7 +30,8 @@ export async function commandGoto(body, what) {
   if (q) {
     try { pv = await api("GET", `api/goto/preview?${q}`); } catch (_) { pv = null; } // an older daemon: just go
   }
-  if (pv && isNum(pv.p_reach) && pv.p_reach < 0.005) {
+  // With G6 a recorded route (pv.hops, an array) is followed first, whatever P_SA believes.
+  if (pv && isNum(pv.p_reach) && pv.p_reach < 0.005 && !Array.isArray(pv.hops)) {
     const from = isNum(pv.from) ? `state ${pv.from}` : "here";
     const ok = await confirmDialog(
       `p(reach) 0% — from ${from}, the brain knows no way to ${what}${pv.target !== body.state ? ` (state ${pv.target})` : ""}`
