@@ -83,6 +83,12 @@ class AgentConfig:
     # follows. "hops": the fewest hops (G6 itself); "likely": the route whose hops are likeliest to
     # succeed in turn, a hop recorded c times counting as c / (c + 2).
     goto_landings_route: str = "hops"
+    # G9 (beyond the thesis; a tilt cell holds more than one body, section 6.1.2): G6's record
+    # also keeps, per pair, the last ``landing_keep`` postures sent that joined it, each with the
+    # posture the body held when it was sent (its start); a go-to hop sends the kept posture whose
+    # start is nearest the posture the body holds now, and one that fails is left out for that
+    # go-to, the pair only once every kept one has failed. 1: G6's last posture alone.
+    landing_keep: int = 1
     # G7b (learner-goto-settle, seeds 0-9: G7 alone lost 0.73 -> 0.67, a settle on a barely learnt
     # x_g knocking the body out of the target again at every arrival): a settle that leaves the
     # target is not made again in that go-to; its next arrival ends it, as without G7.
@@ -187,6 +193,9 @@ class AgentConfig:
             ("goto_landings_route", self.goto_landings_route in ("hops", "likely"), "'hops' or 'likely'"),
             ("goto_landings_route", self.goto_landings_route == "hops" or self.goto_landings,
              "'hops' without goto_landings (G8 says which recorded route G6 follows)"),
+            ("landing_keep", _count(self.landing_keep) and self.landing_keep >= 1, "an integer >= 1"),
+            ("landing_keep", self.landing_keep == 1 or self.record_landings,
+             "1 without record_landings (G9 keeps postures in G6's record)"),
             ("goto_settle_once", not self.goto_settle_once or self.goto_settle,
              "False without goto_settle (G7b says when G7 stops settling)"),
             ("goto_landings", not self.goto_landings or self.record_landings,
@@ -261,13 +270,15 @@ class Landings:
     few of the N^2 pairs; saved as three arrays, ``land.pairs`` (K, 2), ``land.count`` (K,) and
     ``land.x`` (K, dim_x), in the pairs' sorted order."""
 
-    def __init__(self, dim_x: int) -> None:
-        self.dim_x = dim_x
+    def __init__(self, dim_x: int, keep: int = 1) -> None:
+        self.dim_x, self.keep = dim_x, int(keep)
         self.count: dict[tuple[int, int], int] = {}
         self.x: dict[tuple[int, int], np.ndarray] = {}
+        # G9 (keep > 1): per pair the last ``keep`` (start, sent) postures, oldest first
+        self.kept: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
         self._out: dict[int, list[int]] | None = None  # successors by state, rebuilt after a change
 
-    def record(self, s_i: int, s_f: int, x: np.ndarray) -> None:
+    def record(self, s_i: int, s_f: int, x: np.ndarray, start: np.ndarray | None = None) -> None:
         if s_i == s_f:
             return
         key = (int(s_i), int(s_f))
@@ -275,6 +286,32 @@ class Landings:
             self._out = None
         self.count[key] = self.count.get(key, 0) + 1
         self.x[key] = np.array(x, dtype=float)
+        if self.keep > 1 and start is not None:
+            kept = self.kept.setdefault(key, [])
+            kept.append((np.array(start, dtype=float), self.x[key].copy()))
+            del kept[:-self.keep]
+
+    def pick(self, key: tuple[int, int], here: np.ndarray, failed: set[int]) -> tuple[int, np.ndarray] | None:
+        """G9: of the pair's kept postures not in ``failed`` (their indices), the one whose start
+        is nearest ``here`` (the newer of equally near ones): (index, posture); None if none is
+        left. A pair with none kept (recorded before G9, or with keep 1) gives (-1, its last posture)
+        unless -1 failed."""
+        kept = self.kept.get(key, [])
+        if not kept:
+            return None if -1 in failed else (-1, self.x[key])
+        best = None
+        for i, (start, sent) in enumerate(kept):
+            if i in failed:
+                continue
+            d = float(np.sum((start - here) ** 2))
+            if best is None or d <= best[0]:
+                best = (d, i, sent)
+        return None if best is None else (best[1], best[2])
+
+    def spent(self, key: tuple[int, int], failed: set[int]) -> bool:
+        """G9: whether every kept posture of the pair (or its last, with none kept) has failed."""
+        kept = self.kept.get(key, [])
+        return (-1 in failed) if not kept else all(i in failed for i in range(len(kept)))
 
     def route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
         """The fewest recorded hops from s to target, without the blocked pairs: the states after s,
@@ -337,9 +374,15 @@ class Landings:
 
     def arrays(self) -> dict[str, np.ndarray]:
         keys = sorted(self.count)
-        return {"land.pairs": np.array(keys, dtype=np.int64).reshape(-1, 2),
-                "land.count": np.array([self.count[k] for k in keys], dtype=np.int64),
-                "land.x": np.array([self.x[k] for k in keys], dtype=float).reshape(-1, self.dim_x)}
+        out = {"land.pairs": np.array(keys, dtype=np.int64).reshape(-1, 2),
+               "land.count": np.array([self.count[k] for k in keys], dtype=np.int64),
+               "land.x": np.array([self.x[k] for k in keys], dtype=float).reshape(-1, self.dim_x)}
+        if self.keep > 1:  # G9: one row per kept posture, its pair's row in land.pairs, oldest first
+            rows = [(i, st, se) for i, k in enumerate(keys) for st, se in self.kept.get(k, [])]
+            out["land.kept_pair"] = np.array([r[0] for r in rows], dtype=np.int64)
+            out["land.kept_start"] = np.array([r[1] for r in rows], dtype=float).reshape(-1, self.dim_x)
+            out["land.kept_x"] = np.array([r[2] for r in rows], dtype=float).reshape(-1, self.dim_x)
+        return out
 
     def load_arrays(self, arrays: dict[str, np.ndarray]) -> None:
         """A checkpoint without the record (another learner's) starts it empty."""
@@ -351,6 +394,18 @@ class Landings:
                              f"expected (K, 2), (K,), (K, {self.dim_x})")
         self.count = {(int(a), int(b)): int(c) for (a, b), c in zip(pairs, count)}
         self.x = {(int(a), int(b)): np.array(v, dtype=float) for (a, b), v in zip(pairs, x)}
+        self.kept = {}
+        if self.keep > 1 and "land.kept_pair" in arrays:  # a record without them (keep 1) keeps none
+            idx, st, se = (np.asarray(arrays[k]) for k in ("land.kept_pair", "land.kept_start", "land.kept_x"))
+            if (idx.ndim != 1 or st.shape != (len(idx), self.dim_x) or se.shape != st.shape
+                    or (len(idx) and (idx.min() < 0 or idx.max() >= len(pairs)))):
+                raise ValueError(f"checkpoint kept landings have shapes {idx.shape}, {st.shape}, {se.shape}; "
+                                 f"expected (E,) indices into {len(pairs)} pairs, (E, {self.dim_x}) twice")
+            for i, a, b in zip(idx, st, se):
+                key = (int(pairs[i][0]), int(pairs[i][1]))
+                kept = self.kept.setdefault(key, [])
+                kept.append((np.array(a, dtype=float), np.array(b, dtype=float)))
+                del kept[:-self.keep]
         self._out = None
 
 
@@ -445,7 +500,7 @@ class Agent:
                                record_outcomes=cfg.record_outcomes)
         self.edges = (EdgePostures(self.space, cfg.dim_x, cfg.lam, cfg.edge_threshold, cfg.edge_x)
                       if cfg.edge_postures else None)
-        self.landings = Landings(cfg.dim_x) if cfg.record_landings else None  # G6
+        self.landings = Landings(cfg.dim_x, cfg.landing_keep) if cfg.record_landings else None  # G6, G9
         # What the pending move is (L1 only): "node" (GetTarget around x_g), "edge" (around
         # x_{i->g}) or "settle" (the second step, to x_i itself).
         self.pending_kind = "node"
@@ -455,6 +510,7 @@ class Agent:
         self.visits = np.zeros(self.space.n, dtype=np.int64)
         self.pending: tuple[int, int, str] | None = None  # (s_p, s_g, mode of that attempt)
         self.pending_x: np.ndarray | None = None  # L8, L14: the posture that attempt sent
+        self.pending_start: np.ndarray | None = None  # G9: the posture read when it was sent
         self.goto_state: dict[str, Any] | None = None
         self._goto_q: np.ndarray | None = None
         self.last: dict[str, float] = {"reward_s": 0.0, "reward_sa": 0.0, "reward": 0.0}
@@ -464,6 +520,7 @@ class Agent:
     # -- the loop of section 3.2.6 ------------------------------------------------------------
     def step(self, x: np.ndarray, g: np.ndarray) -> StepResult:
         x = self._check_x(x)
+        here = x  # the posture read back (G9's start of the next move), whatever L8 learns
         sent = self.pending_x if self.pending is not None else None
         if sent is not None and self.config.train_x == "goal":
             x = sent  # L8: learn the posture that was sent, not the one read back
@@ -484,6 +541,10 @@ class Agent:
                 if name is not None:
                     counts = self.goto_state.setdefault(name, {})  # a checkpoint from before G1 has no _fails
                     counts[key] = counts.get(key, 0) + 1
+                if kind == "landing" and not success and self.config.landing_keep > 1:
+                    # G9: which kept posture of the pair failed (-1: the pair's last, none kept)
+                    self.goto_state.setdefault("_kept_fails", {}).setdefault(key, []).append(
+                        int(self.goto_state.get("_hop_pick", -1)))
         else:
             attempt_mode = "learn"
         if kind == "settle":
@@ -513,7 +574,7 @@ class Agent:
                     if self.config.edge_hindsight and s_c not in (goal, prev):
                         self.edges.record(prev, s_c, s_c, x_edge, m_prime)  # L15: a success of prev -> s_c
                 if self.landings is not None and sent is not None:
-                    self.landings.record(prev, s_c, sent)  # G6: wherever the move went
+                    self.landings.record(prev, s_c, sent, self.pending_start)  # G6: wherever the move went
                 change = self._rho(goal) - rho_before if self.config.chooser == "mass" else None
                 r = self.planner.observe(prev, goal, s_c, change)  # 4. train the RL on s_p -> s_g ended in s_c
                 rewards = {k: r[k] for k in ("reward_s", "reward_sa", "reward")}
@@ -535,7 +596,7 @@ class Agent:
             next_goal, x_t, self.pending_kind = s_c, np.clip(self.som.x[s_c], -1.0, 1.0), "settle"
             self.settles += int(settle)
         elif mode == "goto":
-            hop = self._landing_hop(s_c) if self.config.goto_landings else None
+            hop = self._landing_hop(s_c, here) if self.config.goto_landings else None
             if hop is not None:  # G6: the next recorded hop toward the target, its posture itself
                 next_goal, x_t = hop
                 self.pending_kind = "landing"
@@ -549,6 +610,8 @@ class Agent:
         self.pending = (s_c, next_goal, mode)
         if self.config.keeps_sent:
             self.pending_x = np.array(x_t, dtype=float)
+        if self.config.landing_keep > 1:
+            self.pending_start = np.array(here, dtype=float)
         return StepResult(self.iteration, s_c, m_prime, prev, goal, success, next_goal, x_t,
                           rewards["reward_s"], rewards["reward_sa"], rewards["reward"], mode, goto_info,
                           settle)
@@ -578,6 +641,20 @@ class Agent:
         fails = (self.goto_state or {}).get("_fails", {})
         return {(int(a), int(b)) for a, b in (k.split(">") for k, n in fails.items() if n)}
 
+    def _kept_failed(self, pair: tuple[int, int]) -> set[int]:
+        """G9: the kept postures of a recorded pair that failed in the go-to under way."""
+        return set((self.goto_state or {}).get("_kept_fails", {}).get(f"{pair[0]}>{pair[1]}", []))
+
+    def _landing_blocked(self) -> set[tuple[int, int]]:
+        """The recorded hops a go-to's route leaves out: G6, every pair that failed once in it; G9,
+        a pair that failed as an attempt of its own only once every kept posture of it has."""
+        failed = self._goto_failed()
+        if self.config.landing_keep == 1:
+            return failed
+        kf = (self.goto_state or {}).get("_kept_fails", {})
+        assert self.landings is not None
+        return {p for p in failed if f"{p[0]}>{p[1]}" not in kf or self.landings.spent(p, self._kept_failed(p))}
+
     def recorded_route(self, s: int, target: int) -> list[int] | None:
         """G6: the recorded hops a go-to from s to target would start on (the states after s, [] when
         s is the target), as ``_landing_route`` finds them before any hop has failed; None without
@@ -596,15 +673,24 @@ class Agent:
         """G6: the fewest recorded hops from s to the go-to's target (the states after s), leaving
         out the hops that failed in this go-to; None if there is none."""
         assert self.landings is not None and self.goto_state is not None
-        return self._find_route(int(s), int(self.goto_state["target"]), self._goto_failed())
+        return self._find_route(int(s), int(self.goto_state["target"]), self._landing_blocked())
 
-    def _landing_hop(self, s: int) -> tuple[int, np.ndarray] | None:
+    def _landing_hop(self, s: int, here: np.ndarray) -> tuple[int, np.ndarray] | None:
         """G6: the first hop of ``_landing_route`` from s and the posture recorded for it; None if
-        there is no route."""
+        there is no route. G9: of the hop's kept postures that have not failed in this go-to, the
+        one sent from the start nearest ``here``, the posture the body holds."""
         route = self._landing_route(s)
         if not route:
             return None
-        return route[0], np.clip(self.landings.x[(int(s), route[0])], -1.0, 1.0)
+        assert self.landings is not None and self.goto_state is not None
+        key = (int(s), route[0])
+        if self.config.landing_keep == 1:
+            return route[0], np.clip(self.landings.x[key], -1.0, 1.0)
+        picked = self.landings.pick(key, here, self._kept_failed(key))
+        # the route leaves out spent pairs, and a pair failed as a node attempt only: its last posture
+        i, x = picked if picked is not None else (-1, self.landings.x[key])
+        self.goto_state["_hop_pick"] = int(i)
+        return route[0], np.clip(x, -1.0, 1.0)
 
     def radius_widen(self, s: int, goal: int, goto: bool = False) -> float:
         """The factor on eq 2.14's search radius for an attempt at s -> goal: L10's radius_scale
@@ -653,6 +739,7 @@ class Agent:
         """Forget the planned attempt (the robot did not carry it out: pause, e-stop, restart)."""
         self.pending = None
         self.pending_x = None
+        self.pending_start = None
         self.pending_kind = "node"
 
     def _check_x(self, x: np.ndarray) -> np.ndarray:
@@ -817,6 +904,8 @@ class Agent:
             arrays["goto.q"] = self._goto_q.copy()
         if self.pending_x is not None:
             arrays["pending_x"] = self.pending_x.copy()
+        if self.pending_start is not None:
+            arrays["pending_start"] = self.pending_start.copy()
         if self.config.rehearse_every:
             header["rehearsal"] = dict(self.rehearsal) if self.rehearsal else None
         json.dumps(header)  # fail here, not at write time, if something is not JSON-able
@@ -865,6 +954,8 @@ class Agent:
         # its next step then learns the posture read back, as the thesis does.
         if cfg.keeps_sent and agent.pending is not None and "pending_x" in arrays:
             agent.pending_x = agent._check_x(arrays["pending_x"])
+        if cfg.landing_keep > 1 and agent.pending is not None and "pending_start" in arrays:
+            agent.pending_start = agent._check_x(arrays["pending_start"])  # G9; without it, nothing kept
         agent.goto_state = header["goto"]
         agent._goto_q = np.array(arrays["goto.q"]) if "goto.q" in arrays else None
         agent.last = dict(header["last"])

@@ -22,12 +22,12 @@ THESIS: dict[str, Any] = {
     "record_outcomes": False,
     "goto_widen": False, "goto_retry": False, "goto_adapt": False, "goto_adapt_weight": 1.0, "goto_full": False,
     "goto_replay": False, "record_landings": False, "goto_landings": False, "goto_settle": False,
-    "goto_settle_once": False, "goto_landings_route": "hops",
+    "goto_settle_once": False, "goto_landings_route": "hops", "landing_keep": 1,
 }
 EXTENSION_CHOOSERS = ("mass", "conn")
 # Records that nothing in learning reads (G6's landings): a checkpoint converts to one, starting
 # it empty, or from one, dropping it, as for the go-to options.
-RECORD_OPTIONS = ("record_landings",)
+RECORD_OPTIONS = ("record_landings", "landing_keep")  # G9's kept postures are G6's record too
 GOTO_OPTIONS = ("goto_widen", "goto_retry", "goto_adapt", "goto_adapt_weight", "goto_full",
                 "goto_replay", "goto_landings", "goto_settle", "goto_settle_once", "goto_landings_route")  # G1-G8: a go-to only
 # The thesis's learning with G1 + G3 in go-to: a failed attempt widens its retry's radius, and

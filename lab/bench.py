@@ -47,7 +47,7 @@ class ToyBody:
 ALL_OPTIONS: dict[str, Any] = dict(edge_postures=True, sa_mass=True, decay_start=True, ts_init="per_neighbour",
                                    fail_value="stay", chooser="conn", train_x="goal",
                                    rehearse_every=200, rehearse_for=50, node_x="last", edge_x="sent",
-                                   edge_hindsight=True, record_outcomes=True, record_landings=True)
+                                   edge_hindsight=True, record_outcomes=True, record_landings=True, landing_keep=4)
 
 
 def bench_brain_case(grid: str, ra: int, seconds: float = 2.0, warmup: int = 20, seed: int = 0,

@@ -165,11 +165,13 @@ def adapt_to_body(header: dict[str, Any], arrays: dict[str, np.ndarray],
     dropped = [n for n in old if n not in new_names]
     arrays = dict(arrays)
     arrays["som.x"] = np.asarray(arrays["som.x"])[:, cols]
-    for key in ("edge.x", "land.x"):  # L1's edge postures and G6's recorded postures hold servos too
+    # L1's edge postures, G6's recorded postures and G9's kept ones (and their starts) hold servos too
+    for key in ("edge.x", "land.x", "land.kept_start", "land.kept_x"):
         if key in arrays:
             arrays[key] = np.asarray(arrays[key])[:, cols]  # (K, dim_x), K = 0 for an empty record
-    if "pending_x" in arrays:
-        arrays["pending_x"] = np.asarray(arrays["pending_x"])[cols]
+    for key in ("pending_x", "pending_start"):
+        if key in arrays:
+            arrays[key] = np.asarray(arrays[key])[cols]
     agent_header = json.loads(json.dumps(agent_header))  # a copy; the caller's header stays as read
     agent_header["config"]["dim_x"] = len(new_names)
     msg = (f"pre-trained brain has {len(old)} servos, this body {len(new_names)}: dropped the hyperSOM "

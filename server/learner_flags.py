@@ -115,6 +115,10 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
     g.add_argument("--goto-settle", action="store_true", default=None,
                    help="G7: a go-to move that lands in the target is followed by one move to the target's "
                         "node posture itself; the go-to ends once that leaves the body in the target")
+    g.add_argument("--landing-keep", type=_count, default=None, metavar="K",
+                   help="G9: G6's record keeps per pair the last K postures sent that joined it, each with the "
+                        "posture held when it was sent; a go-to hop sends the one sent from nearest where the "
+                        "body is (default 1, G6 alone; needs --record-landings)")
     g.add_argument("--goto-landings-route", choices=("hops", "likely"), default=None,
                    help="G8: which recorded route G6 follows: the fewest hops (default) or the one whose "
                         "hops are likeliest to succeed in turn, a hop recorded c times as c / (c + 2) "

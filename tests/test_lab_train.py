@@ -173,6 +173,12 @@ def test_pretrained_brain_drops_the_removed_arms_columns():
     assert "s1, s3, s4" in msg
     same = adapt_to_body(header, {"som.x": x}, names)
     assert same[2] is None and same[1]["som.x"] is x
+    # G6's and G9's recorded postures, their starts and the pending ones hold servos too
+    rec = {"som.x": x, "land.x": x + 1, "land.kept_start": x + 2, "land.kept_x": x + 3,
+           "pending_x": x[0], "pending_start": x[1]}
+    _, arrays, _ = adapt_to_body(header, rec, ["s0", "s2", "s5"])
+    for key, want in rec.items():
+        assert np.array_equal(arrays[key], want[..., [0, 2, 5]]), key
 
 
 def test_pretrained_bioloid_continues_with_one_arm(tmp_path: Path):

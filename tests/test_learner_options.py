@@ -1236,3 +1236,83 @@ def test_goto_landings_route_likely_steers_the_go_to_and_is_checked():
         AgentConfig(record_landings=True, goto_landings=True, goto_landings_route="short")
     with pytest.raises(ValueError, match="goto_landings_route must be 'hops' without goto_landings"):
         AgentConfig(goto_landings_route="likely")
+
+
+# -- G9: several kept postures per recorded pair, picked by where the body is ---------------------
+def test_kept_landings_hold_the_last_k_with_their_starts_and_pick_the_nearest_start():
+    from brain.agent import Landings
+
+    land = Landings(dim_x=2, keep=2)
+    for i in range(3):  # the first falls out: keep 2
+        land.record(0, 5, np.full(2, 0.1 * (i + 1)), start=np.full(2, float(i)))
+    assert land.count[(0, 5)] == 3 and np.allclose(land.x[(0, 5)], 0.3)
+    assert [(st[0], se[0]) for st, se in land.kept[(0, 5)]] == [pytest.approx((1.0, 0.2)), pytest.approx((2.0, 0.3))]
+    i, x = land.pick((0, 5), np.array([1.1, 0.9]), set())
+    assert i == 0 and np.allclose(x, 0.2)  # sent from (1, 1), the start nearest (1.1, 0.9)
+    assert land.pick((0, 5), np.array([1.1, 0.9]), {0})[0] == 1 and land.pick((0, 5), np.zeros(2), {0, 1}) is None
+    assert not land.spent((0, 5), {1}) and land.spent((0, 5), {0, 1})
+    land.record(3, 4, np.ones(2))  # recorded with no start (before G9, or a checkpoint's first move)
+    assert land.pick((3, 4), np.zeros(2), set())[0] == -1 and land.spent((3, 4), {-1})
+    back = Landings(dim_x=2, keep=2)
+    back.load_arrays(land.arrays())
+    assert back.count == land.count and len(back.kept[(0, 5)]) == 2 and (3, 4) not in back.kept
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+               for a, b in zip(back.kept[(0, 5)], land.kept[(0, 5)]))
+    bad = dict(land.arrays(), **{"land.kept_pair": np.array([0, 9])})
+    with pytest.raises(ValueError, match="kept landings have shapes"):
+        Landings(dim_x=2, keep=2).load_arrays(bad)
+
+
+def test_kept_landings_leave_learning_the_thesiss_and_continue_bit_identically():
+    """landing_keep: learning is the thesis's bit for bit and the record's counts and last postures
+    are G6's; a checkpoint between any two steps continues as if never stopped."""
+    g6 = Agent(AgentConfig(grid="5x5", chooser="ac", record_landings=True))
+    ref = run(g6, steps=300, goto_at=-1)
+    agent = Agent(AgentConfig(grid="5x5", chooser="ac", record_landings=True, landing_keep=3))
+    now = run(agent, steps=300, goto_at=-1)
+    for k in ref:
+        assert np.array_equal(now[k], ref[k]), k
+    assert agent.landings.count == g6.landings.count
+    assert all(np.array_equal(agent.landings.x[k], g6.landings.x[k]) for k in g6.landings.count)
+    assert all(1 <= len(v) <= min(3, agent.landings.count[k]) for k, v in agent.landings.kept.items())
+    assert any(len(v) == 3 for v in agent.landings.kept.values())
+    a = Agent(AgentConfig(grid="5x5", chooser="ac", record_landings=True, landing_keep=3))
+    run(a, steps=150, goto_at=-1)
+    header, arrays = a.to_state()
+    assert "pending_start" in arrays
+    b = Agent.from_state(header, arrays)
+    for ag in (a, b):
+        run(ag, steps=100, goto_at=-1)
+    ha, aa = a.to_state()
+    hb, ab = b.to_state()
+    assert set(aa) == set(ab) and all(np.array_equal(aa[k], ab[k]) for k in aa)
+
+
+def test_goto_hop_sends_the_kept_posture_from_the_nearest_start_then_the_next_then_drops_the_pair():
+    cfg = AgentConfig(dim_x=3, record_landings=True, goto_landings=True, landing_keep=3)
+    a = agent_at(cfg, 0)
+    a.landings.record(0, 24, np.full(3, 0.1), start=np.full(3, -0.5))
+    a.landings.record(0, 24, np.full(3, 0.2), start=np.full(3, 0.5))
+    a.start_goto(24, max_steps=10)
+    a.pending = None
+    first = a.step(np.full(3, 0.4), a.space.g[0])  # the body holds (0.4, ...): nearest start 0.5
+    assert (first.next_goal, a.pending_kind) == (24, "landing") and np.allclose(first.x_target, 0.2)
+    second = a.step(np.full(3, 0.4), a.space.g[0])  # it failed: the other kept posture, same hop
+    assert (second.next_goal, a.pending_kind) == (24, "landing") and np.allclose(second.x_target, 0.1)
+    assert a.goto_state["_kept_fails"] == {"0>24": [1]}
+    third = a.step(np.full(3, 0.4), a.space.g[0])  # both failed: the hop is dropped
+    assert a.pending_kind != "landing" and a.goto_state["_kept_fails"] == {"0>24": [1, 0]}
+    assert third.goto["hops"] == []
+
+
+def test_a_g6_checkpoint_converts_to_kept_landings_and_bad_keeps_are_refused():
+    g6 = Agent(AgentConfig(grid="5x5", record_landings=True, goto_landings=True))
+    run(g6, steps=80, goto_at=-1)
+    header, arrays = g6.to_state()
+    conv = Agent.from_state(header, arrays, expect=AgentConfig(grid="5x5", record_landings=True, goto_landings=True,
+                                                               landing_keep=4))
+    assert conv.config.landing_keep == 4 and conv.landings.kept == {} and conv.landings.count == g6.landings.count
+    with pytest.raises(ValueError, match="landing_keep must be an integer >= 1"):
+        AgentConfig(record_landings=True, landing_keep=0)
+    with pytest.raises(ValueError, match="landing_keep must be 1 without record_landings"):
+        AgentConfig(landing_keep=2)
