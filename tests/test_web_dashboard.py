@@ -186,6 +186,11 @@ def test_a_running_go_to_shows_its_plan_on_both_maps(page, daemon):
     page.wait_for_function("document.querySelector('#goto-info').textContent.includes('recorded hops')", timeout=10000)
     info = page.locator("#goto-info").inner_text()
     assert f"→ {b} → {target}" in info and "plan " not in info
+    daemon.goto["hops"] = [target]  # one recorded hop: unlike the P_SA plan, whatever the state
+    for key in ("mass", "v_s"):  # the maps draw the hops instead, from the state the map shows
+        page.wait_for_function(f"""() => {{ const f = document.querySelector('figure[data-key={key}]');
+            const here = f.querySelector('canvas[data-state]').dataset.state;
+            return here !== '' && f.dataset.route === `${{here}}>{target}`; }}""", timeout=10000)
     daemon.goto["hops"] = []
     page.wait_for_function("document.querySelector('#goto-info').textContent.includes('plan ')", timeout=10000)
     # once the go-to is over there is no plan to draw

@@ -228,8 +228,12 @@ export class MapView {
     const stateIdx = S.status.state;
     const goalIdx = isNum(S.nextGoal) ? S.nextGoal : S.status.goal;
     const target = gotoOutcome(S.status.goto) === "running" ? S.status.goto.target : null;
-    // the go-to's plan from here ([state, goal, P_SA] per attempt; /api/status goto.route)
-    const route = isNum(target) && Array.isArray(S.status.goto.route) ? S.status.goto.route : [];
+    // the go-to's plan from here ([state, goal, P_SA] per attempt; /api/status goto.route), or,
+    // with G6, the recorded hops it follows first (goto.hops, the states after the current one),
+    // drawn as arrows at full strength: a recorded hop has no P_SA
+    const hops = isNum(target) && isNum(stateIdx) && Array.isArray(S.status.goto.hops) ? S.status.goto.hops : [];
+    const route = hops.length ? hops.map((b, i) => [i ? hops[i - 1] : stateIdx, b, 1])
+      : isNum(target) && Array.isArray(S.status.goto.route) ? S.status.goto.route : [];
     this.canvases.forEach((canvas, layer) => {
       const { ctx, w } = fitCanvas(canvas);
       if (w < 40) return; // not laid out yet
@@ -311,7 +315,7 @@ export class MapView {
       if (isNum(target)) outline(target, cTarget, [2, 3], 2.5);
       const sState = isNum(stateIdx) ? outline(stateIdx, cState, [], 3) : null;
       // A running go-to's plan if every attempt succeeds: one arrow per attempt, fainter where
-      // the attempt is less likely to succeed (P_SA).
+      // the attempt is less likely to succeed (P_SA); G6's recorded hops at full strength.
       for (const [a, b, p] of route) {
         const sa = geo.byIndex.get(a), sb = geo.byIndex.get(b);
         if (!sa || !sb || sa.layer !== layer || sb.layer !== layer) continue;
