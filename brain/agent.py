@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import json
 import math
 from dataclasses import dataclass
@@ -317,19 +318,13 @@ class Landings:
         """The fewest recorded hops from s to target, without the blocked pairs: the states after s,
         or None. Breadth first; of equally short routes, the one whose hops were recorded most
         often first (then the lower state index), so the answer is deterministic."""
-        if self._out is None:
-            out: dict[int, list[int]] = {}
-            for (a, b) in self.count:
-                out.setdefault(a, []).append(b)
-            for a, succ in out.items():
-                succ.sort(key=lambda b, a=a: (-self.count[(a, b)], b))
-            self._out = out
+        out = self._successors()
         parent = {int(s): -1}
         frontier = [int(s)]
         while frontier:
             nxt = []
             for a in frontier:
-                for b in self._out.get(a, ()):
+                for b in out.get(a, ()):
                     if b in parent or (a, b) in blocked:
                         continue
                     parent[b] = a
@@ -342,15 +337,24 @@ class Landings:
             frontier = nxt
         return None
 
+    def _successors(self) -> dict[int, list[int]]:
+        """Each state's recorded successors, the more often recorded first (then the lower state);
+        built once after the record changes, for ``route`` and ``likely_route``."""
+        if self._out is None:
+            out: dict[int, list[int]] = {}
+            for (a, b) in self.count:
+                out.setdefault(a, []).append(b)
+            for a, succ in out.items():
+                succ.sort(key=lambda b, a=a: (-self.count[(a, b)], b))
+            self._out = out
+        return self._out
+
     def likely_route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
         """G8: the recorded route from s to target whose hops are likeliest to succeed in turn,
         each hop recorded c times taken to succeed with c / (c + 2): the states after s, or None.
-        Dijkstra on -log of it; of equally likely routes the shorter, then the lower states."""
-        import heapq
-
-        out: dict[int, list[int]] = {}
-        for (a, b) in self.count:
-            out.setdefault(a, []).append(b)
+        Dijkstra on -log of it; of equally likely routes the shorter, then the lower states (the
+        heap's order, so the successors' order does not matter)."""
+        out = self._successors()
         best = {int(s): 0.0}
         heap: list[tuple[float, int, tuple[int, ...]]] = [(0.0, 0, ())]
         done: set[int] = set()
@@ -653,7 +657,7 @@ class Agent:
             return failed
         kf = (self.goto_state or {}).get("_kept_fails", {})
         assert self.landings is not None
-        return {p for p in failed if f"{p[0]}>{p[1]}" not in kf or self.landings.spent(p, self._kept_failed(p))}
+        return {p for p in failed if (k := f"{p[0]}>{p[1]}") not in kf or self.landings.spent(p, set(kf[k]))}
 
     def recorded_route(self, s: int, target: int) -> list[int] | None:
         """G6: the recorded hops a go-to from s to target would start on (the states after s, [] when
