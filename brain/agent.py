@@ -277,14 +277,13 @@ class Landings:
         self.x: dict[tuple[int, int], np.ndarray] = {}
         # G9 (keep > 1): per pair the last ``keep`` (start, sent) postures, oldest first
         self.kept: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
-        self._out: dict[int, list[int]] | None = None  # successors by state, rebuilt after a change
+        self._out: dict[int, list[int]] | None = None  # successors by state, rebuilt when asked after a change
 
     def record(self, s_i: int, s_f: int, x: np.ndarray, start: np.ndarray | None = None) -> None:
         if s_i == s_f:
             return
         key = (int(s_i), int(s_f))
-        if key not in self.count:
-            self._out = None
+        self._out = None  # a new pair, or a count that reorders a state's successors
         self.count[key] = self.count.get(key, 0) + 1
         self.x[key] = np.array(x, dtype=float)
         if self.keep > 1 and start is not None:
@@ -339,7 +338,7 @@ class Landings:
 
     def _successors(self) -> dict[int, list[int]]:
         """Each state's recorded successors, the more often recorded first (then the lower state);
-        built once after the record changes, for ``route`` and ``likely_route``."""
+        built when asked after any record, for ``route`` and ``likely_route``."""
         if self._out is None:
             out: dict[int, list[int]] = {}
             for (a, b) in self.count:

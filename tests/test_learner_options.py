@@ -1316,3 +1316,16 @@ def test_a_g6_checkpoint_converts_to_kept_landings_and_bad_keeps_are_refused():
         AgentConfig(record_landings=True, landing_keep=0)
     with pytest.raises(ValueError, match="landing_keep must be 1 without record_landings"):
         AgentConfig(landing_keep=2)
+
+
+def test_recorded_route_prefers_the_hop_recorded_most_often_now_not_when_the_pair_was_new():
+    """Of equally short routes G6 takes the one whose hops were recorded most often: counts that
+    grow after a route was asked for still count (the successor order is not left stale)."""
+    from brain.agent import Landings
+
+    land = Landings(dim_x=2)
+    for a, b in ((0, 5), (0, 6), (5, 9), (6, 9)):
+        land.record(a, b, np.zeros(2))
+    assert land.route(0, 9, set()) == [5, 9]  # a tie: the lower state
+    land.record(0, 6, np.zeros(2))  # no new pair, but 0 -> 6 is now the more often recorded
+    assert land.route(0, 9, set()) == [6, 9]
