@@ -15,6 +15,7 @@ from brain.states import StateSpace
 
 NORMS = ("euclidean", "max", "l1")
 NODE_XS = ("mean", "last")  # how a node takes its own datapoint: eq 2.17, or L13
+FALLOFF_CACHE_N = 256  # grids up to this many nodes keep eq 2.26's falloff per node (HyperSOM._falloff_of)
 
 
 def search_radius(m: float, widen: float = 1.0) -> float:
@@ -48,6 +49,7 @@ class HyperSOM:
         self.m = np.zeros(space.n)
         k = space.k.astype(float)
         self._k = k
+        self._falloff: dict[tuple[int, float, str], tuple[np.ndarray, np.ndarray]] = {}
         # Options beyond the thesis (docs/algorithm.md, "Learner options"); off by default.
         self.decay_start = bool(decay_start)
         self.sa_mass = bool(sa_mass)
@@ -160,20 +162,33 @@ class HyperSOM:
             if i_minus >= 0:
                 acc += m_minus * (x - self.x[i_minus])
             v[ax] = acc / (m_minus + m_plus)
-        dk = self._k - self._k[i_c]  # eq 2.25
+        dk, fall = self._falloff_of(i_c)
         xs = x[None, :] + dk @ v  # eq 2.24
         if self.clip_approx:
             np.clip(xs, -1.0, 1.0, out=xs)  # direct space is [-1, 1]^m (section 2.3.1)
-        if self.gen_norm == "euclidean":
-            dist = np.sqrt((dk * dk).sum(axis=1))
-        elif self.gen_norm == "max":
-            dist = np.abs(dk).max(axis=1)
-        else:
-            dist = np.abs(dk).sum(axis=1)
-        ms = m_prime * np.exp(-self.xi * dist)  # eq 2.26
+        ms = m_prime * fall  # eq 2.26
         xs[i_c] = x  # (x'_i, m'_i) = (x', m') exactly
         ms[i_c] = m_prime
         return xs, ms
+
+    def _falloff_of(self, i_c: int) -> tuple[np.ndarray, np.ndarray]:
+        """dk = k - k_c (eq 2.25) and the falloff exp(-xi |dk|) of eq 2.26 for a datapoint in
+        node i_c: fixed by the grid, xi and the norm, so kept per node (bench brain) on grids of
+        up to FALLOFF_CACHE_N nodes (it grows as N^2: about 2 MB at N = 256)."""
+        key = (i_c, self.xi, self.gen_norm)
+        hit = self._falloff.get(key)
+        if hit is None:
+            dk = self._k - self._k[i_c]
+            if self.gen_norm == "euclidean":
+                dist = np.sqrt((dk * dk).sum(axis=1))
+            elif self.gen_norm == "max":
+                dist = np.abs(dk).max(axis=1)
+            else:
+                dist = np.abs(dk).sum(axis=1)
+            hit = (dk, np.exp(-self.xi * dist))
+            if self.space.n <= FALLOFF_CACHE_N:
+                self._falloff[key] = hit
+        return hit
 
     # -- Algorithm 3 -------------------------------------------------------------------------
     def target(self, i: int, rng: np.random.Generator, explore: bool = True, widen: float = 1.0) -> np.ndarray:

@@ -218,7 +218,7 @@ class Planner:
                 # updated with the transition that actually happened.
                 self._initiate(e_new)
                 self._record(e_new, True, s_f)
-        p_before = self.p_success()[e] if self.chooser == "conn" else 0.0
+        p_before = self._p_of(e) if self.chooser == "conn" else 0.0
         r_sa = self._record(e, success, s_f)
         if self.chooser == "mass":
             self.w_sa[e] = 1.0 + abs(float(mass_change or 0.0))
@@ -248,8 +248,10 @@ class Planner:
         ok = self.init & (self.src != self.dst)
         np.maximum.at(r, (self.src[ok], self.dst[ok]), p[ok])
         np.fill_diagonal(r, 1.0)
+        via = np.empty_like(r)
         for k in range(n):
-            np.maximum(r, np.outer(r[:, k], r[k, :]), out=r)
+            np.multiply(r[:, k, None], r[None, k, :], out=via)  # np.outer(r[:, k], r[k, :])
+            np.maximum(r, via, out=r)
         return r
 
     def _reach_change(self, e: int, p_before: float) -> float:
@@ -261,17 +263,20 @@ class Planner:
         """
         i, g = int(self.src[e]), int(self.dst[e])
         r = self.reach
-        c_before = float(r.mean())
-        p_after = float(self.p_success()[e])
+        p_after = self._p_of(e)
         if i == g:
             return 0.0
-        via = np.outer(r[:, i], r[g, :])
+        via = r[:, i, None] * r[None, g, :]  # np.outer(r[:, i], r[g, :])
         self.reach_age[0] += 1
         if p_after >= p_before:
+            # r.mean() is sum / size; written so, it skips numpy's mean wrapper (same bits)
+            c_before = float(np.add.reduce(r, axis=None)) / r.size
             np.maximum(r, via * p_after, out=r)
-            change = float(r.mean()) - c_before
+            change = float(np.add.reduce(r, axis=None)) / r.size - c_before
         else:
-            uses = np.isclose(r, via * p_before, rtol=1e-9, atol=0.0) & (via > 0)
+            # np.isclose(r, y, rtol=1e-9, atol=0) written out: every value here is finite
+            y = via * p_before
+            uses = (np.abs(r - y) <= 1e-9 * np.abs(y)) & (via > 0)
             change = float((np.where(uses, r * (p_after / p_before - 1.0), 0.0)).mean()) if p_before > 0 else 0.0
         if self.reach_age[0] >= CONN_REFRESH:
             self.reach = self.reach_matrix()
@@ -279,6 +284,11 @@ class Planner:
         return change
 
     # -- values ------------------------------------------------------------------------------
+    def _p_of(self, e: int) -> float:
+        """p_success()[e] alone, by the same arithmetic."""
+        tot = self.succ[e] + self.fail[e]
+        return float(self.succ[e] / tot) if tot > 0 else 0.0
+
     def p_success(self) -> np.ndarray:
         """P(s_i, s_g) for every state-action (eq 2.6 reduced to success/failure)."""
         tot = self.succ + self.fail
@@ -319,26 +329,39 @@ class Planner:
         # operation is the one the plain expression does, so the result is bit-identical.
         blocked = np.flatnonzero(~allowed)
         den = 1.0 - (1.0 - p) * gamma if stay else None  # see below: same fixed point, faster sweeps
-        largest = np.maximum.reduce
+        largest, take, mul, add, div, vmax = (np.maximum.reduce, np.ndarray.take, np.multiply, np.add,
+                                              np.divide, np.maximum.reduceat)
+        sub, absolute = np.subtract, np.abs
+        gamma0 = np.array(gamma, dtype=float)  # a 0-d array: numpy converts a Python float on every call
         v = v0.copy()
-        q = np.zeros_like(p)
+        q = np.empty_like(p)
+        v_new = np.empty_like(v)
         diff = np.empty_like(v)
+        # A bound on max |V|, so that most sweeps skip that reduction: max |V_new| <= max |V| +
+        # max |V_new - V| (with a margin for rounding). The test "delta <= tol max(max |V|, 1e-12)"
+        # can only pass when it passes for the bound, and then the exact max decides, as before.
+        bound = float(largest(absolute(v, out=diff)))
         sweeps = 0
         for sweeps in range(1, self.vi_max_sweeps + 1):
-            q = v.take(dst)
-            q *= gamma
-            q += reward
-            q *= p
+            take(v, dst, None, q, "clip")  # dst is in range: the same values as v[dst]
+            mul(q, gamma0, out=q)
+            add(q, reward, out=q)
+            mul(q, p, out=q)
             if full:
                 q += gamma * self._fail_term(v)
             elif den is not None:
-                q /= den
-            q[blocked] = -np.inf
-            v_new = np.maximum.reduceat(q, starts)
-            np.subtract(v_new, v, out=diff)
-            delta = float(largest(np.abs(diff, out=diff)))
-            v = v_new
-            if delta <= tol * max(float(largest(np.abs(v, out=diff))), 1e-12):
+                div(q, den, out=q)
+            if len(blocked):
+                q[blocked] = -np.inf
+            vmax(q, starts, out=v_new)
+            sub(v_new, v, out=diff)
+            delta = float(largest(absolute(diff, out=diff)))
+            v, v_new = v_new, v
+            bound = (bound + delta) * (1.0 + 1e-9)
+            if delta > tol * max(bound, 1e-12):
+                continue  # the test below cannot pass (NaN or inf in a bound falls through to it)
+            bound = float(largest(absolute(v, out=diff)))
+            if delta <= tol * max(bound, 1e-12):
                 break
         if stay:
             # L6b: Q = P (R + gamma V(s_g)) + (1 - P) gamma V(s_i). Its fixed point in V is that of

@@ -107,9 +107,10 @@ class StateSpace:
         d = np.linalg.norm(self.g - g, axis=1)
         i1 = self._cell_of(g, d)
         d1 = d[i1]
-        d_other = np.delete(d, i1)
-        if len(d_other) == 0:
+        if len(d) == 1:
             return i1, 1.0
+        d_other = d.copy()
+        d_other[i1] = np.inf  # the nearest other node: the min of d without i1
         d2 = float(d_other.min())
         m_prime = 1.0 - d1 / d2 if d2 > 0 else 0.0
         return i1, float(min(1.0, max(0.0, m_prime)))

@@ -144,3 +144,69 @@ def test_the_planner_survives_a_long_streak_then_a_failure():
     assert np.isfinite(p.v).all() and np.isfinite(p.q[allowed]).all()
     rng = np.random.default_rng(0)
     assert p.choose(12, rng) in set(int(d) for d in sp.dst[sp.actions(12)])
+
+
+def _plain_solve(pl: Planner, reward, v0, stay: bool, full: bool, p=None):
+    """Value iteration as the plain expressions of eqs 2.2 and 2.3 (with L6b's retry form and the
+    full model's failure term), checked for convergence with max |V| every sweep."""
+    p = pl.p_success() if p is None else p
+    den = 1.0 - (1.0 - p) * pl.gamma
+    v = v0.copy()
+    for sweeps in range(1, pl.vi_max_sweeps + 1):
+        q = v[pl.dst] * pl.gamma + reward
+        q = q * p
+        if full:
+            q = q + pl.gamma * pl._fail_term(v)
+        elif stay:
+            q = q / den
+        q[~pl.init] = -np.inf
+        v_new = np.maximum.reduceat(q, pl.starts)
+        delta = float(np.abs(v_new - v).max())
+        v = v_new
+        if delta <= pl.vi_tol * max(float(np.abs(v).max()), 1e-12):
+            break
+    if stay:
+        q = p * (reward + pl.gamma * v[pl.dst]) + (1.0 - p) * pl.gamma * v[pl.src]
+        q[~pl.init] = -np.inf
+    return v, q, sweeps
+
+
+@pytest.mark.parametrize("kind", ["none", "stay", "full", "p"])
+def test_in_place_value_iteration_is_the_plain_one_bit_for_bit(kind):
+    """solve() writes its sweeps in place and skips the max |V| reduction while a bound on it
+    shows the test cannot pass (bench brain); every value and the sweep count must stay those of
+    the plain expressions, also with blocked actions (7x7, r_a = 2) and a V of -inf."""
+    space = make_space("7x7", 2)
+    pl = Planner(space, transition_model="full" if kind == "full" else "success",
+                 fail_value="stay" if kind == "stay" else "none")
+    rng = np.random.default_rng(4)
+    for _ in range(400):
+        i = int(rng.integers(space.n))
+        acts = space.actions(i)
+        acts = acts[pl.init[acts]]
+        g = int(pl.dst[rng.choice(acts)])
+        far = space.actions(i)
+        f = g if rng.random() < 0.5 else int(pl.dst[rng.choice(far)])
+        pl.observe(i, g, f)
+        if _ % 50 == 0:
+            p = rng.random(space.m) if kind == "p" else None
+            reward = pl.edge_rewards() if _ % 100 else (pl.dst == i).astype(float)
+            for v0 in (pl.v, np.zeros(space.n), rng.random(space.n) * 3.0):
+                got = pl.solve(reward, v0, p=p)
+                want = _plain_solve(pl, reward, v0, kind == "stay", kind == "full", p)
+                assert got[2] == want[2]
+                assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert (~pl.init).any()  # blocked actions were in the sweeps
+    # A state with no allowed action has V = -inf. From V = 0 the first sweep's change is inf,
+    # as is max |V|, so it stops there; warm-started from that V, inf - inf is NaN and the
+    # sweeps run out. Both must do as the plain sweeps do.
+    blocked = Planner(make_space("5x5"))
+    blocked.init[blocked.space.actions(3)] = False
+    v0 = np.zeros(25)
+    for expect in (1, blocked.vi_max_sweeps):
+        with np.errstate(invalid="ignore"):  # inf - inf
+            got = blocked.solve(blocked.edge_rewards(), v0)
+            want = _plain_solve(blocked, blocked.edge_rewards(), v0, False, False)
+        assert got[2] == want[2] == expect and got[0][3] == -np.inf
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        v0 = got[0]
