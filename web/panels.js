@@ -113,7 +113,7 @@ function skillPart(t) {
 }
 // G6 (the extended learner): every leg of the test has a route of moves learning recorded, which
 // its go-to follows before it plans on P_SA; the bar is still P_SA's cautious belief.
-const RECORDED_NOTE = "on learner-goto-landings' seeds 0–9 a go-to that started on a recorded route "
+const RECORDED_NOTE = "on learner-goto-landings' 5x5 brains of seeds 0–9 a go-to that started on a recorded route "
   + "arrived 0.89 of the time (630 go-tos), one with none never (70), whatever P_SA believed";
 function recordedMark(t) {
   const legs = (t.hops || []).map((h, i) => `${t.route[i]} → ${t.route[i + 1]}: `
