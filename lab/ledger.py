@@ -99,6 +99,8 @@ def rows_of(path: Path) -> list[dict[str, Any]]:
         c = _comparison(data, a, b, measure)
         if c is None or not held:
             continue  # the run holds no cells of this comparison (a candidate that did not go on)
+        if set(held) & {int(s) for r in rules for s in r["seeds"]}:
+            continue  # a run pooled over a rule's seeds and others judges nothing and checks nothing
         above = c["p"] is not None and c["p"] < d["p"] and c["mean"][0] > c["mean"][1]
         out.append({**base, "p_rule": d["p"], "rule_seeds": d["seeds"], "then": d["then"], "kind": "checked",
                     "seeds": held, "mean": c["mean"], "p": c["p"],

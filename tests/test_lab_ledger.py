@@ -74,3 +74,15 @@ def test_a_confirmation_in_an_experiment_of_its_own_counts_as_judged_again(tmp_p
     other.mkdir()
     (other / "results.json").write_text(json.dumps(res))
     assert "met there 0 of 1." in ledger_markdown([*adapt, other])
+
+
+def test_a_run_pooled_over_a_rules_seeds_and_others_is_neither_judged_nor_a_check():
+    """learner-grid-13x3s' report over all its 40 seeds holds 100-109 and 600-629, the seeds its
+    rules name, and more: it judges none of them (each is judged on its own seed set) and is no
+    check on seeds nobody chose on either, so it adds no row; its seed sets' reports do."""
+    assert rows_of(DOCS / "learner-grid-13x3s") == []
+    confirm = rows_of(DOCS / "learner-grid-13x3s-100-109")
+    assert [(r["kind"], r["a"], r["b"], r["outcome"]) for r in confirm] == [
+        ("judged", "ext-13x3s", "ext-5x5", "met"), ("checked", "ext-13x3s", "RA-13x3s", "above at the rule's p")]
+    unseen = rows_of(DOCS / "learner-grid-13x3s-600-629")
+    assert [(r["kind"], r["outcome"]) for r in unseen] == [("judged", "not met"), ("judged", "not met")]
