@@ -644,6 +644,9 @@ def _die_with_parent() -> None:
 
 def _fork_child(task: dict[str, Any], parent_brain: bytes | None, path: str) -> None:
     _die_with_parent()
+    # The cell's own temporary directory goes inside the backend's, so that a cell that dies
+    # without cleaning up (killed, os._exit, out of memory) leaves nothing once the driver closes.
+    tempfile.tempdir = os.path.dirname(path)
     payload = run_cell(task, parent_brain)
     with open(path + ".tmp", "wb") as f:
         pickle.dump(payload, f, protocol=pickle.HIGHEST_PROTOCOL)

@@ -294,7 +294,8 @@ def test_ray_backend_on_a_real_local_ray_gives_the_same_numbers(tiny_run, tmp_pa
 def test_resume_after_a_kill_never_reruns_a_finished_cell(tiny_run, tmp_path):
     spec, out2 = tiny_run
     out = tmp_path / "killed"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # a SIGKILLed driver cannot clean up its temporary directory: keep it in the test's own
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "TMPDIR": str(tmp_path)}
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "experiment", str(spec), "--out", str(out),
                              "--jobs", "1", "--no-progress"], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -326,9 +327,13 @@ def test_a_bad_cell_is_reported_and_the_others_finish(tmp_path, monkeypatch):
         return real(task, *a, **kw)
 
     monkeypatch.setattr(ex, "_train_cell", flaky)  # inherited by the forked cells
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(ex.tempfile, "tempdir", str(scratch))  # where the driver and its cells make theirs
     out = tmp_path / "out"
     res = _run(spec, out, jobs=2)
     assert sorted(res["failed"]) == ["pt seed 1", "pt seed 2", "ref seed 1", "ref seed 2"]
+    assert list(scratch.iterdir()) == []  # not even the directory of the cell that died without a word
     assert ex.cell_status(out, "ref", 0) == "ok" and ex.cell_status(out, "pt", 0) == "ok"
     bad = json.loads((out / "cells/ref/seed-2/cell.json").read_text())
     assert "exit code 7" in bad["error"]
