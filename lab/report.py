@@ -1391,13 +1391,18 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
         lines += [f"Commit {', '.join(commits)}; wall time {sum(r.get('wall_s', 0.0) for r in runs) / 60:.0f} min "
                   f"on {'; '.join(sorted({r.get('machine', '?') for r in runs}))}.", ""]
         head = ["setting", "seeds done", "states by 100", "states by 1,000", "last point", "mean go-to [95 %]", "notation", "thesis"]
-        rows = []
+        rows, not_run = [], []
+        left_out = set.intersection(*[set(sd.name for sd in settings) - set(r["settings"]) for r in runs]) \
+            if runs and all(r.get("settings") for r in runs) else set()
         for sd in settings:
             if not sd.is_train:
                 continue
             n = len(sd.cells)
             failed = len(sd.bad)
             seeds_done = f"{n}" + (f" ({failed} failed)" if failed else "")
+            if not n and not failed and sd.name in left_out:
+                not_run.append(sd.name)  # a row of blanks would read as a setting that ran and gave nothing
+                continue
             if not n:
                 rows.append([sd.name, seeds_done, "", "", "", "", "", ""])
                 continue
@@ -1419,6 +1424,8 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                          f"{np.mean(mg):.2f} [{lo:.2f}, {hi:.2f}]" if mg else "–", notation, thesis])
         if rows:
             lines += _md_table(head, rows) + [""]
+        if not_run:
+            lines += [f"Not run here (every run's `--settings` left them out): {', '.join(not_run)}.", ""]
         unit = [s for s in settings if not s.is_train and s.cells]
         for sd in unit:
             vals = []

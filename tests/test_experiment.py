@@ -803,9 +803,17 @@ def test_settings_runs_only_those_and_what_they_need_then_resume_adds_the_rest(t
     assert sorted(p.parent.parent.name for p in out.glob("cells/*/seed-*/cell.json")) == ["pt", "pt", "ref", "ref"]
     assert cli_main(["report", str(out)]) == 0  # a report with a setting that has no cells yet
     assert "ra" in (out / "report.md").read_text()
+    # the summary says which settings --settings left out, instead of a row of blanks for them
+    assert cli_main(["report", str(out), "--summary", str(tmp_path / "partial.md")]) == 0
+    partial = (tmp_path / "partial.md").read_text()
+    assert "| ref | 2 |" in partial and "| ra |" not in partial
+    assert "Not run here (every run's `--settings` left them out): ra." in partial
     assert json.loads((out / "experiment.json").read_text())["runs"][0]["settings"] == ["pt", "ref"]
     res = run_experiment(load_spec(str(spec)), out, progress=False, resume=True)
     assert res["cells"] == 2  # only ra's two seeds
+    assert cli_main(["report", str(out), "--summary", str(tmp_path / "whole.md")]) == 0
+    assert "| ra | 2 |" in (tmp_path / "whole.md").read_text()  # a later run without --settings ran it
+    assert "Not run here" not in (tmp_path / "whole.md").read_text()
     whole = tmp_path / "whole"
     run_experiment(load_spec(str(spec)), whole, progress=False)
     assert _numbers(out) == _numbers(whole)
