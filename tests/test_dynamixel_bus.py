@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sys
 import time
 from collections.abc import Iterator
 
@@ -40,10 +41,22 @@ def run(coro):  # noqa: ANN001, ANN201 - tiny helper
     return asyncio.run(coro)
 
 
-def test_connect_configures_every_servo(emu: AX12Emulator) -> None:
+@pytest.fixture
+def quick_thread_switches() -> Iterator[None]:
+    """The SDK's own PortHandler waits for a reply in a tight loop that holds the GIL (the reason
+    for GentlePortHandler), so the emulator thread in this process can miss the SDK's 34 ms reply
+    timeout on a loaded machine (CI once saw four servos "no answer"): let threads switch sooner."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(before)
+
+
+def test_connect_configures_every_servo(emu: AX12Emulator, quick_thread_switches: None) -> None:
+    # more attempts than the default too: what this test checks is what connect writes
     async def go() -> None:
         bus = make_bus(emu, plain_sdk=True, torque_limit=700, compliance_margin=2, compliance_slope=64,
-                       punch=40)
+                       punch=40, retries=6)
         await bus.connect()
         for i in IDS:
             t = emu.servos[i].table
