@@ -1392,7 +1392,8 @@ def summary_markdown(dirs: list[Path], report_dirs: list[Path] | None = None, be
                   f"on {'; '.join(sorted({r.get('machine', '?') for r in runs}))}.", ""]
         head = ["setting", "seeds done", "states by 100", "states by 1,000", "last point", "mean go-to [95 %]", "notation", "thesis"]
         rows, not_run = [], []
-        left_out = set.intersection(*[set(sd.name for sd in settings) - set(r["settings"]) for r in runs]) \
+        # the settings no run named: only runs with --settings record "settings"
+        left_out = {sd.name for sd in settings} - set().union(*(r["settings"] for r in runs)) \
             if runs and all(r.get("settings") for r in runs) else set()
         for sd in settings:
             if not sd.is_train:
