@@ -6,7 +6,7 @@ import heapq
 import json
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -19,6 +19,8 @@ EDGE_USES = ("both", "goto", "record")  # "record": kept for G5's replay, used b
 EDGE_XS = ("mean", "sent")  # how an edge takes an arrival's posture: eq 2.17's mean, or L14
 TRAIN_XS = ("present", "goal")
 TRAIN_ONS = ("all", "arrivals")
+LANDING_ROUTES = ("hops", "likely", "stable")  # G6's fewest hops, G8's likeliest, G10's through known states
+STABLE_WEIGHT = 10.0  # G10: a state on the way with mass m costs 1 + STABLE_WEIGHT / (1 + m) hops
 FORMAT = "curiosom-brain"
 FORMAT_VERSION = 1
 
@@ -82,7 +84,10 @@ class AgentConfig:
     # G8 (learner-goto-landings' cells, seeds 0-9: a recorded hop made its move 0.34 of the time
     # when learning had recorded it once, 0.89 when 30 times or more): which recorded route G6
     # follows. "hops": the fewest hops (G6 itself); "likely": the route whose hops are likeliest to
-    # succeed in turn, a hop recorded c times counting as c / (c + 2).
+    # succeed in turn, a hop recorded c times counting as c / (c + 2). G10 (learner-stable's
+    # note: in the rolls that fail, the body mostly sits up on a route through states the hyperSOM
+    # barely knows): "stable": the route of the least sum of hop costs 1 + STABLE_WEIGHT r(b), r(b) =
+    # 1 / (1 + m_b) eq 2.15's search radius of each state b the route passes through (not the target).
     goto_landings_route: str = "hops"
     # G9 (beyond the thesis; a tilt cell holds more than one body, section 6.1.2): G6's record
     # also keeps, per pair, the last ``landing_keep`` postures sent that joined it, each with the
@@ -191,7 +196,7 @@ class AgentConfig:
             ("goto_replay", not self.goto_replay or (self.edge_postures and self.edge_x == "sent"),
              "False without edge_postures and edge_x 'sent' (G5 replays the posture sent that made a move, "
              "which only L14's edges keep; --edge-use record keeps them without using them elsewhere)"),
-            ("goto_landings_route", self.goto_landings_route in ("hops", "likely"), "'hops' or 'likely'"),
+            ("goto_landings_route", self.goto_landings_route in LANDING_ROUTES, "'hops', 'likely' or 'stable'"),
             ("goto_landings_route", self.goto_landings_route == "hops" or self.goto_landings,
              "'hops' without goto_landings (G8 says which recorded route G6 follows)"),
             ("landing_keep", _count(self.landing_keep) and self.landing_keep >= 1, "an integer >= 1"),
@@ -351,8 +356,24 @@ class Landings:
     def likely_route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
         """G8: the recorded route from s to target whose hops are likeliest to succeed in turn,
         each hop recorded c times taken to succeed with c / (c + 2): the states after s, or None.
-        Dijkstra on -log of it; of equally likely routes the shorter, then the lower states (the
-        heap's order, so the successors' order does not matter)."""
+        Dijkstra on -log of it (``cheapest_route``)."""
+        count = self.count
+        return self.cheapest_route(s, target, blocked, lambda a, b: -math.log(count[(a, b)] / (count[(a, b)] + 2.0)))
+
+    def stable_route(self, s: int, target: int, blocked: set[tuple[int, int]], mass: np.ndarray,
+                     weight: float = 0.0) -> list[int] | None:
+        """G10: the recorded route from s to target of the least cost, a hop into a state b on the
+        way costing 1 + ``weight`` / (1 + m_b) (eq 2.15's search radius of b: how little the
+        hyperSOM knows it), the hop into the target 1: the states after s, or None."""
+        return self.cheapest_route(
+            s, target, blocked, lambda a, b: 1.0 + (0.0 if b == target else weight / (1.0 + float(mass[b]))))
+
+    def cheapest_route(self, s: int, target: int, blocked: set[tuple[int, int]],
+                       cost_of: Callable[[int, int], float]) -> list[int] | None:
+        """The recorded route from s to target (the states after s, or None) of the least sum of
+        ``cost_of(a, b)`` over its hops, without the blocked pairs. Dijkstra; of equally costly
+        routes the one of fewer hops, then of lower states (the heap's order, so the successors'
+        order does not matter)."""
         out = self._successors()
         best = {int(s): 0.0}
         heap: list[tuple[float, int, tuple[int, ...]]] = [(0.0, 0, ())]
@@ -368,8 +389,7 @@ class Landings:
             for b in out.get(a, ()):
                 if (a, b) in blocked or b in done:
                     continue
-                c = self.count[(a, b)]
-                nc = cost - math.log(c / (c + 2.0))
+                nc = cost + cost_of(a, b)
                 if nc < best.get(b, math.inf) - 1e-12:
                     best[b] = nc
                     heapq.heappush(heap, (nc, len(path) + 1, (*path, b)))
@@ -667,9 +687,13 @@ class Agent:
         return [] if int(s) == int(target) else self._find_route(int(s), int(target), set())
 
     def _find_route(self, s: int, target: int, blocked: set[tuple[int, int]]) -> list[int] | None:
-        """G6's route, or G8's likeliest with goto_landings_route "likely"."""
+        """G6's route, G8's likeliest with goto_landings_route "likely", G10's through known states
+        with "stable"."""
         assert self.landings is not None
-        find = self.landings.likely_route if self.config.goto_landings_route == "likely" else self.landings.route
+        kind = self.config.goto_landings_route
+        if kind == "stable":
+            return self.landings.stable_route(s, target, blocked, self.som.m, STABLE_WEIGHT)
+        find = self.landings.likely_route if kind == "likely" else self.landings.route
         return find(s, target, blocked)
 
     def _landing_route(self, s: int) -> list[int] | None:

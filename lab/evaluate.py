@@ -275,7 +275,7 @@ GOTO_FLAGS = {"exact": ("goto_explore", False), "widen": ("goto_widen", True), "
               "replay": ("goto_replay", True), "landings": ("goto_landings", True),
               "settle": ("goto_settle", True),
               "settle-once": ("goto_settle_once", True), "likely": ("goto_landings_route", "likely"),
-              "landing-last": ("landing_keep", 1),
+              "stable": ("goto_landings_route", "stable"), "landing-last": ("landing_keep", 1),
               "edge": ("target_edges", True)}
 # What each go-to setting does, as `curiosom evaluate --help` says it (one entry per GOTO_FLAGS name)
 GOTO_HELP = {
@@ -297,6 +297,9 @@ GOTO_HELP = {
         "(goto_settle_once=True)",
     "likely": "G8: G6 follows the recorded route whose hops are likeliest to succeed in turn, a hop "
         "recorded c times counting as c / (c + 2) (goto_landings_route='likely'; with G6)",
+    "stable": "G10: G6 follows the recorded route of the least cost, a hop into a state b on the way "
+        "costing 1 + 10 / (1 + m_b), b's search radius (eq 2.15) weighed, so the route keeps to states "
+        "the hyperSOM knows (goto_landings_route='stable'; with G6)",
     "landing-last": "G6's hops send each pair's last recorded posture alone, though the brain kept "
         "more with G9 (landing_keep=1; the same record G6 alone keeps)",
     "edge": "a named posture whose tilt lies on a cell edge (5x5's sides) aims at the best known "

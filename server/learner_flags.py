@@ -119,10 +119,11 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="G9: G6's record keeps per pair the last K postures sent that joined it, each with the "
                         "posture held when it was sent; a go-to hop sends the one sent from nearest where the "
                         "body is (default 1, G6 alone; needs --record-landings)")
-    g.add_argument("--goto-landings-route", choices=("hops", "likely"), default=None,
-                   help="G8: which recorded route G6 follows: the fewest hops (default) or the one whose "
+    g.add_argument("--goto-landings-route", choices=("hops", "likely", "stable"), default=None,
+                   help="G8 / G10: which recorded route G6 follows: the fewest hops (default), the one whose "
                         "hops are likeliest to succeed in turn, a hop recorded c times as c / (c + 2) "
-                        "(needs --goto-landings)")
+                        "(likely), or the one through states the hyperSOM knows, a hop into a state of mass m "
+                        "on the way costing 1 + 10 / (1 + m) (stable) (needs --goto-landings)")
     g.add_argument("--goto-settle-once", action="store_true", default=None,
                    help="G7b: a G7 settle that leaves the target is not made again in that go-to "
                         "(needs --goto-settle)")

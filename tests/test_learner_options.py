@@ -1232,10 +1232,48 @@ def test_goto_landings_route_likely_steers_the_go_to_and_is_checked():
     assert a.goto_info(0)["hops"] == [6, 12, 24]
     first = a.step(np.zeros(3), a.space.g[0])
     assert (first.next_goal, a.pending_kind) == (6, "landing") and np.allclose(first.x_target, 0.9)
-    with pytest.raises(ValueError, match="goto_landings_route must be 'hops' or 'likely'"):
+    with pytest.raises(ValueError, match="goto_landings_route must be 'hops', 'likely' or 'stable'"):
         AgentConfig(record_landings=True, goto_landings=True, goto_landings_route="short")
     with pytest.raises(ValueError, match="goto_landings_route must be 'hops' without goto_landings"):
         AgentConfig(goto_landings_route="likely")
+
+
+# -- G10: the recorded route through states the hyperSOM knows -------------------------------------
+def test_stable_route_goes_round_a_barely_known_state_and_not_round_the_target():
+    from brain.agent import Landings
+
+    land = Landings(dim_x=2)
+    for a, b in ((0, 12), (12, 24), (0, 5), (5, 10), (10, 24)):
+        land.record(a, b, np.zeros(2))
+    mass = np.full(25, 9.0)  # every state known: a hop costs 1 + 1 / (1 + 9) = 1.1
+    assert land.stable_route(0, 24, set(), mass, 10.0) == [12, 24]  # the fewer hops, as G6
+    mass[12] = 0.0  # 12 barely known: through it 1 + 10 + 1 = 12, round it 1.1 + 1.1 + 1 = 3.2
+    assert land.route(0, 24, set()) == [12, 24]  # G6 does not look at mass
+    assert land.stable_route(0, 24, set(), mass, 10.0) == [5, 10, 24]
+    assert land.stable_route(0, 24, set(), mass, 0.0) == [12, 24]  # weight 0: the fewest hops
+    assert land.stable_route(0, 24, {(5, 10)}, mass, 10.0) == [12, 24]  # the only route left
+    mass[24] = 0.0  # the target's own mass costs nothing: every route ends there
+    assert land.stable_route(0, 24, set(), mass, 10.0) == [5, 10, 24]
+    assert land.stable_route(0, 24, {(5, 10), (12, 24)}, mass, 10.0) is None
+    assert land.stable_route(24, 0, set(), mass, 10.0) is None
+    mass[12] = 9.0  # equally costly through 12 or 6: fewer hops, then the lower state
+    land.record(0, 6, np.zeros(2))
+    land.record(6, 24, np.zeros(2))
+    assert land.stable_route(0, 24, set(), mass, 10.0) == [6, 24]
+
+
+def test_goto_landings_route_stable_steers_the_go_to_by_the_brains_mass():
+    a = _landing_world(True)  # 0 -> 12 -> 24 (two hops) and 0 -> 6 -> 12 -> 24; every mass 3
+    a.landings.record(0, 18, np.full(3, -0.3))  # a third route, 0 -> 18 -> 24, as short as 12's
+    a.landings.record(18, 24, np.full(3, -0.3))
+    a.config = AgentConfig(dim_x=3, record_landings=True, goto_landings=True, goto_landings_route="stable")
+    assert a.goto_info(0)["hops"] == [12, 24]  # equal cost: the lower state
+    a.som.m[12] = 0.0  # 12 now barely known
+    assert a.goto_info(0)["hops"] == [18, 24]
+    first = a.step(np.zeros(3), a.space.g[0])
+    assert (first.next_goal, a.pending_kind) == (18, "landing") and np.allclose(first.x_target, -0.3)
+    with pytest.raises(ValueError, match="goto_landings_route must be 'hops' without goto_landings"):
+        AgentConfig(goto_landings_route="stable")
 
 
 # -- G9: several kept postures per recorded pair, picked by where the body is ---------------------
