@@ -198,7 +198,7 @@ class AgentConfig:
              "which only L14's edges keep; --edge-use record keeps them without using them elsewhere)"),
             ("goto_landings_route", self.goto_landings_route in LANDING_ROUTES, "'hops', 'likely' or 'stable'"),
             ("goto_landings_route", self.goto_landings_route == "hops" or self.goto_landings,
-             "'hops' without goto_landings (G8 says which recorded route G6 follows)"),
+             "'hops' without goto_landings (G8 and G10 say which recorded route G6 follows)"),
             ("landing_keep", _count(self.landing_keep) and self.landing_keep >= 1, "an integer >= 1"),
             ("landing_keep", self.landing_keep == 1 or self.record_landings,
              "1 without record_landings (G9 keeps postures in G6's record)"),
