@@ -87,7 +87,7 @@ class AgentConfig:
     # succeed in turn, a hop recorded c times counting as c / (c + 2). G10 (learner-stable's
     # note: in the rolls that fail, the body mostly sits up on a route through states the hyperSOM
     # barely knows): "stable": the route of the least sum of hop costs 1 + STABLE_WEIGHT r(b), r(b) =
-    # 1 / (1 + m_b) eq 2.15's search radius of each state b the route passes through (not the target).
+    # 1 / (1 + m_b) eq 2.14's search radius of each state b the route passes through (not the target).
     goto_landings_route: str = "hops"
     # G9 (beyond the thesis; a tilt cell holds more than one body, section 6.1.2): G6's record
     # also keeps, per pair, the last ``landing_keep`` postures sent that joined it, each with the
@@ -363,7 +363,7 @@ class Landings:
     def stable_route(self, s: int, target: int, blocked: set[tuple[int, int]], mass: np.ndarray,
                      weight: float = 0.0) -> list[int] | None:
         """G10: the recorded route from s to target of the least cost, a hop into a state b on the
-        way costing 1 + ``weight`` / (1 + m_b) (eq 2.15's search radius of b: how little the
+        way costing 1 + ``weight`` / (1 + m_b) (eq 2.14's search radius of b: how little the
         hyperSOM knows it), the hop into the target 1: the states after s, or None."""
         return self.cheapest_route(
             s, target, blocked, lambda a, b: 1.0 + (0.0 if b == target else weight / (1.0 + float(mass[b]))))

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from brain import Agent
+from brain.agent import STABLE_WEIGHT
 from brain.hypersom import search_radius
 from core.checkpoint import axes_of
 from core.iteration import act, observe
@@ -298,7 +299,7 @@ GOTO_HELP = {
     "likely": "G8: G6 follows the recorded route whose hops are likeliest to succeed in turn, a hop "
         "recorded c times counting as c / (c + 2) (goto_landings_route='likely'; with G6)",
     "stable": "G10: G6 follows the recorded route of the least cost, a hop into a state b on the way "
-        "costing 1 + 10 / (1 + m_b), b's search radius (eq 2.15) weighed, so the route keeps to states "
+        f"costing 1 + {STABLE_WEIGHT:g} / (1 + m_b), b's search radius (eq 2.14) weighed, so the route keeps to states "
         "the hyperSOM knows (goto_landings_route='stable'; with G6)",
     "landing-last": "G6's hops send each pair's last recorded posture alone, though the brain kept "
         "more with G9 (landing_keep=1; the same record G6 alone keeps)",

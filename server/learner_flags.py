@@ -9,7 +9,7 @@ import argparse
 import math
 from typing import Any
 
-from brain.agent import EDGE_USES, EDGE_XS, TRAIN_ONS, TRAIN_XS
+from brain.agent import EDGE_USES, EDGE_XS, LANDING_ROUTES, STABLE_WEIGHT, TRAIN_ONS, TRAIN_XS
 from brain.hypersom import NODE_XS
 from brain.learner import EXTENSION_CHOOSERS, PRESETS, THESIS, reconcile
 from brain.planner import CHOOSERS, FAIL_VALUES, TS_INITS
@@ -119,11 +119,11 @@ def add_learner_arguments(p: argparse.ArgumentParser, chooser: bool = False) -> 
                    help="G9: G6's record keeps per pair the last K postures sent that joined it, each with the "
                         "posture held when it was sent; a go-to hop sends the one sent from nearest where the "
                         "body is (default 1, G6 alone; needs --record-landings)")
-    g.add_argument("--goto-landings-route", choices=("hops", "likely", "stable"), default=None,
+    g.add_argument("--goto-landings-route", choices=LANDING_ROUTES, default=None,
                    help="G8 / G10: which recorded route G6 follows: the fewest hops (default), the one whose "
                         "hops are likeliest to succeed in turn, a hop recorded c times as c / (c + 2) "
                         "(likely), or the one through states the hyperSOM knows, a hop into a state of mass m "
-                        "on the way costing 1 + 10 / (1 + m) (stable) (needs --goto-landings)")
+                        f"on the way costing 1 + {STABLE_WEIGHT:g} / (1 + m) (stable) (needs --goto-landings)")
     g.add_argument("--goto-settle-once", action="store_true", default=None,
                    help="G7b: a G7 settle that leaves the target is not made again in that go-to "
                         "(needs --goto-settle)")
